@@ -9,9 +9,11 @@ trained on). A scripted expert can also be named directly as ``expert:STYLE``.
 negative at every step, ending early looks good to an RL agent. :class:`wrappers.LearnedReward` with
 ``terminal="absorbing"`` (the default here) values a terminal (crash) step as an absorbing state that
 keeps paying its reward for the rest of the episode's horizon, discounted: the terminal reward becomes
-``r_T * sum_{k=0}^{H-t-1} gamma^k``. That is the same accounting the IRL learners use (a crashed candidate
-trajectory keeps its crash-step features to the horizon), and it makes any constant reward offset
-irrelevant to the choice between crashing and driving on.
+``r(phi_T) + r(phi_abs) * sum_{k=1}^{H-t-1} gamma^k``, with ``phi_abs`` the absorbing state's features (the
+crash scene with the ego braked to a stop, :meth:`irl_gym.features.highway.HighwayFeatures.absorbing`).
+That is the same accounting the IRL learners use (a crashed candidate trajectory is padded with the
+absorbing features to the horizon), and it makes any constant reward offset irrelevant to the choice
+between crashing and driving on.
 """
 
 from __future__ import annotations

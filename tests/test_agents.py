@@ -50,6 +50,33 @@ def test_absorbing_terminal_removes_survival_bias(terminal):
     np.testing.assert_allclose(diffs, expected, rtol=1e-9)
 
 
+class _StoppedFeatures(ObservationActionFeatures):
+    """CartPole features whose absorbing state zeroes the observation part (keeps the action one-hot)."""
+
+    def absorbing(self, phi):
+        out = np.array(phi, copy=True)
+        out[:4] = 0.0
+        return out
+
+
+def test_absorbing_terminal_pays_the_feature_maps_absorbing_state():
+    base = gym.make("CartPole-v1", max_episode_steps=30)
+    phi = _StoppedFeatures(base.observation_space, base.action_space)
+    reward = LinearReward(np.array([1.0, 0.5, -2.0, 0.3, 1.5, -0.7]), phi.names, phi.config())
+    env = LearnedReward(base, reward, phi, terminal="absorbing", gamma=0.8, horizon=30)
+    env.reset(seed=1)
+    n, done = 0, False
+    while not done:
+        _, r, te, tr, info = env.step(int(n % 2 == 0 or n > 6))
+        n += 1
+        done = te or tr
+    assert te and n < 30
+    own = info["learned_reward"]
+    r_abs = float(reward(phi.absorbing(info["features"])[None])[0])
+    assert r_abs != pytest.approx(own)  # the absorbing state is valued differently from the crash step
+    assert r == pytest.approx(own + r_abs * sum(0.8**k for k in range(1, 30 - n + 1)), rel=1e-12)
+
+
 def test_terminal_factor_discounted():
     base = gym.make("CartPole-v1")
     phi = ObservationActionFeatures(base.observation_space, base.action_space)

@@ -33,6 +33,27 @@ def test_rollout_deterministic_and_replayable():
 def test_pad_repeats_final_step():
     out = pad([np.array([1.0, 2.0]), np.array([3.0, 4.0])], 4)
     np.testing.assert_array_equal(out, [[1, 2], [3, 4], [3, 4], [3, 4]])
+    np.testing.assert_array_equal(pad([np.array([1.0, 2.0])], 3, fill=np.array([0.0, 9.0])), [[1, 2], [0, 9], [0, 9]])
+
+
+def test_crashed_candidate_is_padded_with_the_stopped_absorbing_state():
+    """A crash at speed must not lock in the crash step's speed for the rest of the horizon."""
+    names = HighwayFeatures.names
+    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.5}, "seed": 0, "options": None,
+           "controller": {"kind": "random", "seed": 0}, "features": FMAP, "horizon": 10}
+    traj = rollout(job)
+    n = len(traj.actions)
+    assert traj.terminated and n < 10  # dense traffic + random actions crash within a few steps
+    crash = traj.features[n - 1]
+    assert crash[names.index("collision")] == 1.0 and crash[names.index("speed")] > 0.3
+    expected = HighwayFeatures().absorbing(crash)
+    np.testing.assert_array_equal(traj.features[n:], np.repeat(expected[None], 10 - n, axis=0))
+    for name in ("speed", "lane_change", "accelerating", "braking"):
+        assert expected[names.index(name)] == 0.0
+    keep = [i for i, nm in enumerate(names) if nm not in ("speed", "lane_change", "accelerating", "braking")]
+    np.testing.assert_array_equal(expected[keep], crash[keep])
+    with pytest.raises(ValueError, match="shape"):
+        HighwayFeatures().absorbing(np.zeros(3))
 
 
 def test_cache_hit_and_damaged_entry(tmp_path):

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from irl_gym.features import make_feature_map
+from irl_gym.features import absorbing_features, make_feature_map
 from irl_gym.rewards import RewardModel, load_reward, reward_from_dict
 
 ObsType = TypeVar("ObsType")
@@ -79,10 +79,12 @@ class LearnedReward(
             reward's feature names.
 
         terminal: ``"plain"`` (default: a terminal step gets its own reward) or ``"absorbing"``: a terminal
-            state (e.g. a crash) is valued as absorbing — it keeps paying its reward until the horizon, so
-            the terminal reward is multiplied by ``sum_{k=0}^{H-n} gamma^k`` (``n`` steps taken). This removes
-            the survival bias of rewards that are negative at every step (ending early is not a way out), and
-            matches the IRL learners, which pad crashed trajectories with their final features.
+            state (e.g. a crash) is valued as absorbing — the state after it keeps paying its reward until
+            the horizon, so the terminal step's reward is ``r(phi_n) + r(phi_abs) * sum_{k=1}^{H-n} gamma^k``
+            (``n`` steps taken; ``phi_abs = absorbing_features(features, phi_n)``, the feature map's absorbing
+            state — highway: the crash scene with the ego stopped; maps without one repeat ``phi_n``). This
+            removes the survival bias of rewards that are negative at every step (ending early is not a way
+            out), and matches the IRL learners, which pad crashed trajectories the same way.
         gamma: the agent's discount (for ``"absorbing"``).
         horizon: the episode length in steps ``H`` (for ``"absorbing"``).
 
@@ -145,8 +147,11 @@ class LearnedReward(
         phi = np.asarray(self.features(self._last_obs, action, obs, self.env.unwrapped), dtype=np.float64)
         r = float(self.reward_model(phi[None])[0])
         info["learned_reward"] = r  # the step's own reward, before any terminal valuation
-        if terminated:
-            r *= self.terminal_factor(self._t)
+        if terminated and self.terminal == "absorbing":
+            rest = self.terminal_factor(self._t) - 1.0  # sum_{k=1}^{H-n} gamma^k
+            if rest > 0.0:
+                r_abs = float(self.reward_model(absorbing_features(self.features, phi)[None])[0])
+                r += r_abs * rest
         self._last_obs = obs
         info["env_reward"] = float(env_reward)
         info["features"] = phi

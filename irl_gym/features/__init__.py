@@ -3,12 +3,14 @@
 A feature map is any object with ``names`` (tuple of str), ``dim`` (int), ``config()`` (a JSON-able
 dict that rebuilds it through :func:`make_feature_map`), and ``__call__(obs, action, next_obs, env=None)``
 returning a ``(dim,) float64`` vector for one transition. Maps that read the simulator state (highway)
-take the unwrapped env through ``env``; maps with per-episode memory implement ``reset(env, obs)``.
+take the unwrapped env through ``env``; maps with per-episode memory implement ``reset(env, obs)``; maps
+whose terminal states look different afterwards implement ``absorbing(phi)`` (:func:`absorbing_features`).
 """
 
 from irl_gym.features.base import (
     FeatureMap,
     ObservationActionFeatures,
+    absorbing_features,
     make_feature_map,
     register_feature_map,
 )
@@ -18,6 +20,7 @@ __all__ = [
     "HighwayFeatures",
     "HighwayMeasurements",
     "ObservationActionFeatures",
+    "absorbing_features",
     "make_feature_map",
     "register_feature_map",
 ]

@@ -36,6 +36,25 @@ class FeatureMap(Protocol):
         """Features of one transition, ``(dim,) float64``."""
         ...
 
+    # Optional: ``absorbing(phi) -> (dim,)``, the per-step features of the absorbing state that follows a
+    # terminal step with features ``phi`` (see :func:`absorbing_features`); maps without it repeat ``phi``.
+
+
+def absorbing_features(feature_map: Any, phi: np.ndarray) -> np.ndarray:
+    """Per-step features of the absorbing state after a terminal step whose features are ``phi``.
+
+    A terminal state (e.g. a crash) is valued as absorbing to the horizon, by the IRL learners (padding
+    crashed candidates) and by :class:`wrappers.LearnedReward` (``terminal="absorbing"``). What the world
+    looks like there is the feature map's business: a map may define ``absorbing(phi)`` (highway: the
+    crashed car has braked to a stop, see :class:`irl_gym.features.highway.HighwayFeatures`); without it
+    the terminal step's features repeat.
+    """
+    fn = getattr(feature_map, "absorbing", None)
+    out = np.asarray(phi, dtype=np.float64) if fn is None else np.asarray(fn(np.asarray(phi, dtype=np.float64)), dtype=np.float64)
+    if out.shape != np.shape(phi):
+        raise ValueError(f"{type(feature_map).__name__}.absorbing returned shape {out.shape}, expected {np.shape(phi)}")
+    return out
+
 
 def register_feature_map(kind: str):
     """Class decorator: make ``make_feature_map({"kind": kind, ...})`` build this class."""

@@ -196,6 +196,25 @@ class HighwayFeatures(_HighwayMap):
         )
 
 
+    _STOPPED = ("speed", "lane_change", "accelerating", "braking")
+
+    def absorbing(self, phi: np.ndarray) -> np.ndarray:
+        """Features of the absorbing state after a terminal (crash) step with features ``phi``.
+
+        highway-env brakes a crashed car to a standstill (``Vehicle.clip_actions``: acceleration = -speed,
+        no steering) and ends the episode, so the state that persists to the horizon is the crash scene
+        with the ego stopped: ``speed``, ``lane_change``, ``accelerating`` and ``braking`` are 0, the crash
+        flag and the geometry (closeness, headway, lane position) keep their crash-step values. Valuing the
+        crash this way (not as the crash step repeated) means a crash at speed does not lock in a high
+        ``speed`` feature for the rest of the horizon.
+        """
+        out = np.array(phi, dtype=np.float64, copy=True)
+        if out.shape != (len(self.names),):
+            raise ValueError(f"HighwayFeatures.absorbing: phi must have shape ({len(self.names)},), got {out.shape}")
+        out[[self.names.index(n) for n in self._STOPPED]] = 0.0
+        return out
+
+
 @register_feature_map("highway_measurements")
 class HighwayMeasurements(_HighwayMap):
     """Raw SI quantities per step for style metrics (names and units in the module docstring).

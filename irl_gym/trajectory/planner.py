@@ -8,8 +8,8 @@ the ``beam`` cheapest nodes by accumulated cost
 
     sum_t [ w.phi_t - margin_scale * l_t ],   l_t = 1[(lane_t, speed_bin_t) != demo's at t] / H
 
-(``l`` only in loss-augmented mode). A node that terminates (crash) is completed at once, its final
-features repeated to the horizon (the absorbing crash state of :mod:`irl_gym.trajectory.rollout`).
+(``l`` only in loss-augmented mode). A node that terminates (crash) is completed at once, the absorbing state's
+features (:func:`irl_gym.features.absorbing_features`) paid to the horizon, as in :mod:`irl_gym.trajectory.rollout`.
 Nodes with the same ego (lane, speed bin, position to 0.5 m) are merged, keeping the cheaper.
 """
 
@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from irl_gym.trajectory.rollout import Trajectory, ego_signature, get_env, pad
+from irl_gym.features.base import absorbing_features
+from irl_gym.trajectory.rollout import Trajectory, ego_signature, get_env, pad, pad_features
 
 
 @dataclass
@@ -88,8 +89,10 @@ def plan(job: dict) -> Trajectory:
                 c = node.cost + step_cost(x) - step_margin(t, lane, sb)
                 child = _Node(c, e, f, nobs, node.actions + [a], node.feats + [x], node.lanes + [lane], node.speeds + [sb])
                 if term or trunc or t == H - 1:
-                    for k in range(t + 1, H):  # absorbing end: the last step's features and state persist
-                        child.cost += step_cost(x) - step_margin(k, lane, sb)
+                    if t + 1 < H:  # absorbing end: the absorbing state's features (and the last lane/speed) persist
+                        c_abs = step_cost(absorbing_features(f, x) if term else x)
+                        for k in range(t + 1, H):
+                            child.cost += c_abs - step_margin(k, lane, sb)
                     done.append(child)
                     continue
                 key = (lane, sb, round(float(e.vehicle.position[0]) * 2) / 2, round(float(e.vehicle.position[1]), 1))
@@ -100,5 +103,5 @@ def plan(job: dict) -> Trajectory:
             break
     best = min(done, key=lambda n: n.cost)
     terminated = len(best.actions) < H
-    return Trajectory(np.asarray(best.actions, np.int64), pad(best.feats, H).astype(np.float64),
+    return Trajectory(np.asarray(best.actions, np.int64), pad_features(best.feats, H, phi, terminated),
                       pad(best.lanes, H).astype(np.int64), pad(best.speeds, H).astype(np.int64), terminated)

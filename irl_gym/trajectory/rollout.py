@@ -13,10 +13,11 @@ Controller specs (``{"kind": ...}``):
   uniformly random one with probability ``p``;
 - ``{"kind": "random", "seed": s}`` — uniformly random actions.
 
-**Episodes that end early** (a crash terminates highway-env) are padded to the horizon by repeating the
-final step's features: the crash is an absorbing state that keeps its per-step features for the rest of
-the horizon, so every candidate has the same length and a crash costs ``(H - t_crash)`` crash-steps, not
-a shorter, cheaper trajectory (the survival bias of an early end).
+**Episodes that end early** (a crash terminates highway-env) are padded to the horizon with the features
+of the absorbing state that follows (:func:`irl_gym.features.absorbing_features`; highway: the crash scene
+with the ego braked to a stop), so every candidate has the same length and a crash costs
+``(H - t_crash)`` absorbing steps, not a shorter, cheaper trajectory (the survival bias of an early end).
+Lanes and speed bins repeat their last values.
 """
 
 from __future__ import annotations
@@ -31,7 +32,9 @@ from typing import Any
 
 import numpy as np
 
-CACHE_VERSION = 1
+from irl_gym.features.base import absorbing_features
+
+CACHE_VERSION = 2  # 2: crashed candidates padded with absorbing-state features
 _ENVS: dict[str, Any] = {}  # per-process: one env per config
 
 
@@ -67,14 +70,21 @@ class Trajectory:
                    np.asarray(z["speed_bins"]), bool(z["terminated"]))
 
 
-def pad(rows: list[np.ndarray] | np.ndarray, horizon: int) -> np.ndarray:
-    """Stack per-step rows and repeat the last one up to ``horizon`` rows."""
+def pad(rows: list[np.ndarray] | np.ndarray, horizon: int, fill: np.ndarray | None = None) -> np.ndarray:
+    """Stack per-step rows and fill up to ``horizon`` rows with ``fill`` (default: the last row)."""
     arr = np.asarray(rows)
     if len(arr) == 0:
         raise ValueError("cannot pad an empty trajectory")
     if len(arr) >= horizon:
         return arr[:horizon]
-    return np.concatenate([arr, np.repeat(arr[-1:], horizon - len(arr), axis=0)])
+    last = arr[-1:] if fill is None else np.asarray(fill, dtype=arr.dtype).reshape(arr[-1:].shape)
+    return np.concatenate([arr, np.repeat(last, horizon - len(arr), axis=0)])
+
+
+def pad_features(feats: list[np.ndarray], horizon: int, feature_map, terminated: bool) -> np.ndarray:
+    """``(horizon, d)`` float64 features: after a terminal step, the absorbing state's features."""
+    fill = absorbing_features(feature_map, feats[-1]) if terminated and feats else None
+    return pad(feats, horizon, fill).astype(np.float64)
 
 
 def get_env(env_config: dict | None):
@@ -148,7 +158,7 @@ def rollout(job: dict) -> Trajectory:
         if term or trunc:
             terminated = bool(term)
             break
-    return Trajectory(np.asarray(actions, np.int64), pad(feats, horizon).astype(np.float64),
+    return Trajectory(np.asarray(actions, np.int64), pad_features(feats, horizon, phi, terminated),
                       pad(lanes, horizon).astype(np.int64), pad(speeds, horizon).astype(np.int64), terminated)
 
 
