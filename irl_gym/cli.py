@@ -122,6 +122,7 @@ def learn(
     workers: int = typer.Option(1, min=1, help="Worker processes for candidate rollouts and plans."),
     rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds (plans under the current reward join the candidates)."),
     beam: int = typer.Option(2, min=1, help="Beam width of the constraint-generation planner."),
+    reserve: int = typer.Option(1, min=0, help="Safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
@@ -145,7 +146,7 @@ def learn(
 
     d = demos.load(demos_dir)
     cache = None if no_cache else str(cache_dir or default_cache_dir())
-    cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, workers=workers,
+    cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
                       cache_dir=cache, seed=seed, reward=reward.value)
     model, report = learn_reward(d, cfg, progress=True)
     path = model.save(out)

@@ -36,6 +36,8 @@ class RunConfig:
     rounds: int = 3
     beam: int = 2
     planner_beam: int = 3
+    planner_reserve: int = 2
+    reserve: int = 1
     planner_agents: bool = True
     planner_episodes: int | None = None  # default: eval_episodes / shift_episodes
     planner_shift_episodes: int | None = None
@@ -119,7 +121,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             rpath = work / f"reward-{style}-{algo}.npz"
             if not rpath.is_file():  # a run resumes where it stopped: finished stages are kept in work/
                 log(f"[{style}] learning the reward with {algo}")
-                reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam,
+                reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam, reserve=cfg.reserve,
                                                    workers=cfg.workers, cache_dir=cache, seed=cfg.seed,
                                                    plan_demos=cfg.plan_demos), progress=progress)
                 rpath.with_suffix(".json").write_text(rep.to_json())
@@ -176,7 +178,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 style, algo = key.split("/")
                 log(f"[{style}] planner under the {algo} reward, {cname} traffic ({n_ep} seeds)")
                 eps = planner_episodes(reward, range(cfg.eval_seed, cfg.eval_seed + n_ep), env_config=ecfg,
-                                       horizon=horizon_of(ecfg), beam=cfg.planner_beam, workers=cfg.workers, progress=progress)
+                                       horizon=horizon_of(ecfg), beam=cfg.planner_beam, reserve=cfg.planner_reserve,
+                                       workers=cfg.workers, progress=progress)
                 evals[cname][f"{style}/planner-{algo}"] = {"metrics": style_metrics(eps),
                                                          "env_return": (float(sum(e.rewards.sum() for e in eps) / len(eps)),)}
             for key in rewards:
@@ -230,7 +233,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                     from irl_gym.trajectory.evaluate import _OpenLoop, plan_actions
 
                     acts = plan_actions(rewards[f"{style}/{label.split('-', 1)[1]}"], [cfg.eval_seed], env_config=cfg.env_config,
-                                        horizon=horizon_of(cfg.env_config), beam=cfg.planner_beam)[0]
+                                        horizon=horizon_of(cfg.env_config), beam=cfg.planner_beam, reserve=cfg.planner_reserve)[0]
                     policy = _OpenLoop(acts)
                 else:
                     policy = load_policy(adir)

@@ -56,6 +56,24 @@ def test_crashed_candidate_is_padded_with_the_stopped_absorbing_state():
         HighwayFeatures().absorbing(np.zeros(3))
 
 
+def test_planner_reserve_keeps_a_way_out_of_dead_ends():
+    """A greedy beam (width 1) under a speed-loving cost drives into slow dense traffic and crashes; the
+    safe reserve keeps a crash-free continuation in the search, and the plan found is cheaper."""
+    names = HighwayFeatures.names
+    w = np.zeros(len(names))
+    w[names.index("speed")], w[names.index("collision")] = -1.0, 1.0
+    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
+           "features": FMAP, "horizon": 10, "beam": 1, "cost_weights": w.tolist()}
+    greedy = plan(job)
+    safe = plan(job | {"reserve": 2})
+    assert greedy.terminated and not safe.terminated
+    assert (safe.features @ w).sum() < (greedy.features @ w).sum()
+    # the reserve plan is exactly executable
+    replay = rollout({"env_config": job["env_config"], "seed": 1, "options": None, "features": FMAP, "horizon": 10,
+                      "controller": {"kind": "actions", "actions": safe.actions.tolist()}})
+    np.testing.assert_array_equal(replay.features, safe.features)
+
+
 def test_cache_hit_and_damaged_entry(tmp_path):
     job = _job({"kind": "random", "seed": 1})
     t1 = cached_rollout((job, str(tmp_path)))

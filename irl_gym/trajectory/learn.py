@@ -42,6 +42,8 @@ class LearnConfig:
         candidates: proposal trajectories per demo.
         rounds: constraint-generation rounds (plans under the current cost join the candidate sets).
         beam: beam width of the constraint-generation planner.
+        reserve: safe nodes the planner keeps beside its beam (dead-end avoidance, see
+            :mod:`irl_gym.trajectory.planner`).
         beta: MaxEnt rationality.
         l2: MaxEnt L2 regularisation (standardised weights).
         lam / alpha / schedule / iterations: MMP regulariser, step size, step schedule, steps per fit.
@@ -59,6 +61,7 @@ class LearnConfig:
     candidates: int = 32
     rounds: int = 3
     beam: int = 2
+    reserve: int = 1
     beta: float = 1.0
     l2: float = 1e-3
     lam: float = 1e-2
@@ -82,6 +85,8 @@ class LearnConfig:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         if self.candidates < 1:
             raise ValueError(f"candidates must be ≥ 1, got {self.candidates}")
+        if self.reserve < 0:
+            raise ValueError(f"reserve must be ≥ 0, got {self.reserve}")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -237,7 +242,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             ep, r = demos[i], replays[i]
             planned.append(i)
             pj = {"env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap, "horizon": H,
-                  "beam": cfg.beam}
+                  "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {})
             pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
             if cfg.algo == "mmp":
                 pj |= {"demo_lanes": r.lanes.tolist(), "demo_speed_bins": r.speed_bins.tolist(), "margin_scale": cfg.margin_scale}

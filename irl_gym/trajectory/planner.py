@@ -11,6 +11,13 @@ the ``beam`` cheapest nodes by accumulated cost
 (``l`` only in loss-augmented mode). A node that terminates (crash) is completed at once, the absorbing state's
 features (:func:`irl_gym.features.absorbing_features`) paid to the horizon, as in :mod:`irl_gym.trajectory.rollout`.
 Nodes with the same ego (lane, speed bin, position to 0.5 m) are merged, keeping the cheaper.
+
+A narrow beam of the cheapest nodes can run into a dead end: all of them fast and close behind slow traffic,
+every continuation a crash, although a slightly more expensive node one step earlier had a way out. With
+``reserve = k`` (job key, default 0) each depth also keeps the ``k`` cheapest *safe* nodes outside the
+beam — safe meaning the ego can still shed its closing speed to the car ahead, and the car behind its
+closing speed to the ego (:func:`irl_gym.highway.experts.can_shed`) — so a crash-free continuation stays in
+the search. The reserve only adds candidates; the plan is still the cheapest completed node under the cost.
 """
 
 from __future__ import annotations
@@ -45,6 +52,21 @@ def _available(u, n_actions: int) -> list[int]:
         return list(range(n_actions))
 
 
+def _safe(u) -> bool:
+    """Not crashed, and both the ego (to its leader) and its follower (to the ego) can still brake in time."""
+    from irl_gym.highway import scene
+    from irl_gym.highway.experts import can_shed
+
+    ego = u.vehicle
+    if ego.crashed:
+        return False
+    view = scene.lane_view(u.road, ego, ego.lane_index)
+    v = scene.forward_speed(ego)
+    ok_front = not view.has_ahead or can_shed(view.ahead_gap, v - view.ahead_speed, min_gap=1.0)
+    ok_rear = not view.has_behind or can_shed(view.behind_gap, view.behind_speed - v, min_gap=1.0)
+    return ok_front and ok_rear
+
+
 def plan(job: dict) -> Trajectory:
     """Beam-search plan. ``job``: ``env_config, seed, options, features (map config), horizon, beam``, the
     cost as ``cost_weights`` (linear) or ``reward`` (a reward model's ``to_dict()``; cost = -reward), and,
@@ -64,7 +86,7 @@ def plan(job: dict) -> Trajectory:
     else:
         w = np.asarray(job["cost_weights"], dtype=np.float64)
         step_cost = lambda x: float(w @ x)  # noqa: E731
-    H, B = int(job["horizon"]), int(job.get("beam", 3))
+    H, B, R = int(job["horizon"]), int(job.get("beam", 3)), int(job.get("reserve", 0))
     demo_lanes = job.get("demo_lanes")
     demo_speeds = job.get("demo_speed_bins")
     mscale = float(job.get("margin_scale", 1.0)) if demo_lanes is not None else 0.0
@@ -98,7 +120,10 @@ def plan(job: dict) -> Trajectory:
                 key = (lane, sb, round(float(e.vehicle.position[0]) * 2) / 2, round(float(e.vehicle.position[1]), 1))
                 if key not in children or children[key].cost > c:
                     children[key] = child
-        beam = sorted(children.values(), key=lambda n: n.cost)[:B]
+        ranked = sorted(children.values(), key=lambda n: n.cost)
+        beam = ranked[:B]
+        if R > 0:
+            beam += [n for n in ranked[B:] if _safe(n.env)][:R]
         if not beam:
             break
     best = min(done, key=lambda n: n.cost)
