@@ -37,7 +37,8 @@ from typing import Sequence
 import numpy as np
 
 from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
-from irl_gym.tabular.planning import forward_visitation, soft_policy
+from irl_gym.tabular import _fast
+from irl_gym.tabular.planning import _start, forward_visitation, reward_as, soft_policy, use_fast
 
 
 @dataclass(frozen=True)
@@ -60,6 +61,9 @@ class MaxEntConfig:
             its reward (:meth:`FiniteMDP.duplicate_action_counts`). Without it, an absorbing goal state with
             ``A`` actions gives the model a ``log A`` per-step bonus for arriving early, which biases the
             learned costs. False reproduces imitation's ``MCEIRL`` model.
+        backend: ``"auto"`` (default), ``"exact"`` or ``"fast"``: how the soft backward and forward passes run
+            (:mod:`irl_gym.tabular.planning`; ``"fast"`` stores transition probabilities as float32, so expected
+            feature counts move by ~1e-7 relative; ``"auto"`` picks it for MDPs with ``>= 2**20`` transitions).
     """
 
     beta: float = 1.0
@@ -72,6 +76,7 @@ class MaxEntConfig:
     use_demo_starts: bool = True
     policy_dtype: str = "float32"
     merge_duplicate_actions: bool = True
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
         if not self.beta > 0:
@@ -82,6 +87,8 @@ class MaxEntConfig:
             raise ValueError("MaxEntConfig: learning_rate must be > 0 and max_iter, tol, l2 >= 0")
         if self.policy_dtype not in ("float32", "float64"):
             raise ValueError(f"MaxEntConfig.policy_dtype must be 'float32' or 'float64', got {self.policy_dtype!r}")
+        if self.backend not in ("auto", "exact", "fast"):
+            raise ValueError(f"MaxEntConfig.backend must be 'auto', 'exact' or 'fast', got {self.backend!r}")
 
 
 @dataclass
@@ -152,6 +159,7 @@ def maxent_gradient(
     causal: bool = True,
     start_dist: np.ndarray | None = None,
     policy_dtype: type = np.float32,
+    backend: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """One exact MaxEnt / MCE gradient (eq. 13.13): soft backward pass, forward pass, contraction.
 
@@ -161,13 +169,23 @@ def maxent_gradient(
         demo_features: ``(d,)`` mean demonstration feature counts ``phi_D``.
         start_dist: start distribution of the model's paths (default ``mdp.initial_dist``).
         policy_dtype: storage dtype of the soft policy (float32: ``4 H S A`` bytes).
+        backend: ``"auto"``, ``"exact"`` or ``"fast"`` (:mod:`irl_gym.tabular.planning`). The fast path keeps
+            per-state counts only (for ``(S, d)`` features) and never un-views its policy.
 
     Returns:
         ``grad (d,) = -beta (phi_D - E phi)`` (ascent direction of the log-likelihood) and ``E phi (d,)``.
     """
     reward = -beta * mdp.linear_cost(cost_weights)
-    policy, _ = soft_policy(mdp, reward, causal=causal, dtype=policy_dtype)
-    expected = feature_counts(mdp, forward_visitation(mdp, policy, start_dist))
+    if use_fast(mdp, backend, causal):
+        lay = _fast.layout(mdp)
+        pol, _ = _fast.backward(lay, reward_as(mdp, reward), mdp.discount, mdp.horizon, policy_dtype)
+        per_action = mdp.features.ndim == 3
+        counts = _fast.forward(lay, pol, _start(mdp, start_dist), per_action)
+        del pol
+        expected = feature_counts(mdp, counts.T) if per_action else counts[0] @ mdp.features
+    else:
+        policy, _ = soft_policy(mdp, reward, causal=causal, dtype=policy_dtype, backend="exact")
+        expected = feature_counts(mdp, forward_visitation(mdp, policy, start_dist, backend="exact"))
     return -beta * (np.asarray(demo_features) - expected), expected
 
 
@@ -248,8 +266,8 @@ def maxent_irl(
     expected = np.zeros_like(demo_features)
     for it in range(1, config.max_iter + 1):
         reward, torch_reward = _reward(union, w, reward_net, config.beta, base)
-        policy, _ = soft_policy(union, reward, causal=config.causal, dtype=dtype)
-        model_counts = forward_visitation(union, policy, start)
+        policy, _ = soft_policy(union, reward, causal=config.causal, dtype=dtype, backend=config.backend)
+        model_counts = forward_visitation(union, policy, start, backend=config.backend)
         expected = feature_counts(union, model_counts)
         gap = demo_features - expected
         history["gap"].append(float(np.max(np.abs(gap))))

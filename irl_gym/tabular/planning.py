@@ -13,6 +13,13 @@ Shapes (``H`` horizon, ``S`` states, ``A`` actions), all float64 unless stated:
 The recursions are imitation 1.0.1's (``mce_partition_fh``, ``mce_occupancy_measures``):
 ``Q[H-1] = R``, ``Q[t] = R + discount * T V[t+1]``, ``V[t] = logsumexp_a Q[t]``, ``pi = exp(Q - V)``;
 ``D[0] = initial_dist``, ``D[t+1] = sum_{s,a} D[t, s] pi[t, s, a] T[s, a, :]``.
+
+**Backends.** :func:`soft_value_iteration`, :func:`occupancy` and the hard planners are always exact float64
+(scipy sparse products). :func:`soft_policy`, :func:`forward_visitation` and :func:`soft_visitation` (and so
+:func:`irl_gym.tabular.maxent_gradient` / :func:`~irl_gym.tabular.maxent_irl`) take ``backend``:
+``"exact"`` (that path), ``"fast"`` (fused numba kernels, :mod:`irl_gym.tabular._fast`: float32 transition
+probabilities, float64 accumulation; expected counts agree to ~1e-7 relative) or ``"auto"`` (the default:
+``"fast"`` when ``mdp.nnz >= FAST_MIN_NNZ``, numba is importable and the backup is causal; else ``"exact"``).
 """
 
 from __future__ import annotations
@@ -21,7 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from irl_gym.tabular import _fast
 from irl_gym.tabular.mdp import FiniteMDP
+
+FAST_MIN_NNZ = 2**20
+"""``backend="auto"`` uses the fast kernels from this many stored transitions on (``S ~ 7e4`` at ``A = 5``,
+3 successors per state-action); smaller MDPs keep the exact path, whose results tests compare at 1e-8."""
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -56,6 +68,21 @@ def _start(mdp: FiniteMDP, start_dist: np.ndarray | None) -> np.ndarray:
     if p0.shape != (mdp.n_states,) or p0.min() < 0 or abs(p0.sum() - 1.0) > 1e-8:
         raise ValueError(f"start_dist must be a ({mdp.n_states},) probability vector")
     return p0
+
+
+def use_fast(mdp: FiniteMDP, backend: str, causal: bool = True) -> bool:
+    """Resolve ``backend`` (``"auto"``, ``"exact"`` or ``"fast"``) for ``mdp``; see the module docstring."""
+    if backend == "exact":
+        return False
+    if backend == "fast":
+        if not causal:
+            raise ValueError('backend="fast" implements the causal (MCE) backup only; use backend="exact"')
+        if not _fast.HAVE_NUMBA:
+            raise ValueError('backend="fast" needs numba (pip install numba)')
+        return True
+    if backend == "auto":
+        return causal and _fast.HAVE_NUMBA and mdp.nnz >= FAST_MIN_NNZ
+    raise ValueError(f'backend must be "auto", "exact" or "fast", got {backend!r}')
 
 
 def expected_next_value(mdp: FiniteMDP, next_value: np.ndarray, causal: bool = True) -> np.ndarray:
@@ -144,11 +171,13 @@ def soft_policy(
     discount: float | None = None,
     causal: bool = True,
     dtype: type = np.float32,
+    backend: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The soft-optimal policy alone, stored in ``dtype`` (memory-lean form of :func:`soft_value_iteration`).
 
     Only one step of ``Q`` lives at a time, in float64; the policy is kept in ``dtype``
-    (float32: ``4 H S A`` bytes, 1 GB at ``S = 1e6, A = 5, H = 50``).
+    (float32: ``4 H S A`` bytes, 1 GB at ``S = 1e6, A = 5, H = 50``). ``backend``: see the module docstring
+    (``"fast"`` builds and caches a 10-bytes-per-entry copy of the transitions on first use).
 
     Returns:
         ``policy (H, S, A)`` in ``dtype`` (a view of an action-major ``(H, A, S)`` buffer) and
@@ -157,6 +186,9 @@ def soft_policy(
     R = reward_as(mdp, reward)
     g = _discount(mdp, discount)
     H, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    if use_fast(mdp, backend, causal):
+        buf, v0 = _fast.backward(_fast.layout(mdp), R, g, H, dtype)
+        return buf.transpose(0, 2, 1), v0
     buf = np.empty((H, A, S), dtype=dtype)
     v = None
     for t in range(H - 1, -1, -1):
@@ -289,14 +321,21 @@ def state_action_visitation(D: np.ndarray, policy: np.ndarray, n_actions: int) -
     return out.T
 
 
-def forward_visitation(mdp: FiniteMDP, policy: np.ndarray, start_dist: np.ndarray | None = None) -> np.ndarray:
+def forward_visitation(
+    mdp: FiniteMDP, policy: np.ndarray, start_dist: np.ndarray | None = None, *, backend: str = "auto"
+) -> np.ndarray:
     """``(S, A)`` expected counts ``sum_{t<H} D[t, s] pi[t, s, a]``, keeping one occupancy row at a time.
 
     Args:
-        policy: ``(H, S, A)`` probabilities in any float dtype (float32 from :func:`soft_policy` is fine).
+        policy: ``(H, S, A)`` probabilities in any float dtype (float32 from :func:`soft_policy` is fine);
+            ``(H, S)`` int policies always take the exact path.
+        backend: see the module docstring.
     """
-    Tt = mdp.transitions.T
     d = _start(mdp, start_dist)
+    if np.ndim(policy) == 3 and use_fast(mdp, backend):
+        pi = _check_policy(mdp, policy)
+        return _fast.forward(_fast.layout(mdp), pi.transpose(0, 2, 1), d, per_action=True).T
+    Tt = mdp.transitions.T
     A, S = mdp.n_actions, mdp.n_states
     counts = np.zeros((A, S))
     x = np.empty((A, S))
@@ -315,14 +354,15 @@ def soft_visitation(
     start_dist: np.ndarray | None = None,
     causal: bool = True,
     dtype: type = np.float32,
+    backend: str = "auto",
 ) -> np.ndarray:
     """``(S, A)`` expected state-action counts over ``t < H`` under the soft-optimal policy for ``reward``.
 
     One backward pass (:func:`soft_policy`, policy kept in ``dtype``) and one forward pass
     (:func:`forward_visitation`): peak memory ``~4 H S A + 40 S A`` bytes with float32.
     """
-    policy, _ = soft_policy(mdp, reward, causal=causal, dtype=dtype)
-    return forward_visitation(mdp, policy, start_dist)
+    policy, _ = soft_policy(mdp, reward, causal=causal, dtype=dtype, backend=backend)
+    return forward_visitation(mdp, policy, start_dist, backend=backend)
 
 
 # ------------------------------------------------------------------------------------------- rollouts
