@@ -10,8 +10,13 @@ state-action). Two tables, each measured in one run on one machine:
    run in its own venv (``scripts/crosscheck/peer.py``); the ratio and the max abs differences of V and D.
    Skipped, with a note, when that venv does not exist (build it with ``scripts/crosscheck_imitation.py``).
 2. *scaling*: one full MaxEnt iteration (:func:`irl_gym.tabular.maxent_gradient`: soft backward pass with a
-   float32 policy, forward occupancy pass, feature contraction), its time, the time per ``nnz * H``, and the
-   peak memory (the MDP's arrays plus the peak traced during the iteration, by ``tracemalloc``).
+   float32 policy, forward occupancy pass, feature contraction) on the fast backend (numba kernels,
+   :mod:`irl_gym.tabular._fast`): its best time, the time per ``nnz * H``, the peak memory (the MDP's arrays
+   plus the fast layout plus the peak traced during the iteration, by ``tracemalloc``; numba's per-thread
+   scratch, ``~2 * 8 A P`` bytes per thread, is not traced), then the exact (scipy) path's time in the same run,
+   the speed-up, and the relative difference of the expected feature counts of the two paths. The one-time
+   costs are printed apart: numba's first-call compile (or ``cache=True`` load) before the table, and the
+   layout build per MDP in its own column; neither is in the iteration time.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from crosscheck.peer import DEFAULT_VENV, has_imitation, run_imitation  # noqa: E402
 
-from irl_gym.tabular import maxent_gradient, occupancy, random_mdp, soft_value_iteration  # noqa: E402
+from irl_gym.tabular import _fast, maxent_gradient, occupancy, random_mdp, soft_value_iteration  # noqa: E402
 
 
 def best_time(fn, repeat: int) -> float:
@@ -71,29 +76,51 @@ def bench_vs_imitation(args, rng) -> None:
 
 
 def bench_scaling(args, rng) -> None:
-    print(f"\n## One MaxEnt iteration (soft backward + forward + gradient), d={args.features} features")
-    print(f"{'S':>8} {'nnz':>10} {'time s':>8} {'ns/(nnz*H)':>11} {'peak MB':>8} {'MDP MB':>7} {'policy MB':>9}")
+    import numba
+
+    t0 = time.perf_counter()
+    tiny = random_mdp(50, args.actions, args.branch, 3, np.random.default_rng(0), n_features=args.features)
+    for parallel in (False, True):  # compile (or load from numba's cache) both builds of both kernels
+        lay = _fast.build_layout(tiny.transitions, tiny.n_actions)
+        pol, _ = _fast.backward(lay, np.zeros((1, 50)), 1.0, 3, parallel=parallel)
+        _fast.forward(lay, pol, tiny.initial_dist, False, parallel=parallel)
+    compile_s = time.perf_counter() - t0
+    print(f"\n## One MaxEnt iteration (soft backward + forward + gradient), d={args.features} features, "
+          f"fast backend on {numba.get_num_threads()} threads")
+    print(f"(numba first call, compile or cache load, not in the times below: {compile_s:.2f} s)")
+    print(f"{'S':>8} {'nnz':>10} {'fast s':>8} {'ns/(nnz*H)':>11} {'peak MB':>8} {'MDP MB':>7} {'layout MB':>9} "
+          f"{'build s':>8} {'exact s':>8} {'speed-up':>8} {'rel dE':>8}")
     for S in args.sizes:
         mdp = random_mdp(S, args.actions, args.branch, args.horizon, rng, n_features=args.features)
         w = rng.standard_normal(args.features)
         phi_demo = np.zeros(args.features)
+        t0 = time.perf_counter()
+        lay = _fast.layout(mdp)  # built once per MDP, cached
+        build_s = time.perf_counter() - t0
 
-        def iteration():
-            return maxent_gradient(mdp, w, phi_demo)
+        def iteration(backend):
+            return maxent_gradient(mdp, w, phi_demo, backend=backend)
 
-        iteration() if S <= 10**5 else None  # warm caches for the small sizes only (big ones are slow)
-        t = best_time(iteration, 3 if S <= 10**4 else 1)
+        repeat = 5 if S <= 10**4 else args.repeat
+        t_fast = best_time(lambda: iteration("fast"), repeat)
         gc.collect()
         tracemalloc.start()
         base, _ = tracemalloc.get_traced_memory()
-        iteration()
+        _, e_fast = iteration("fast")
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        peak_mb = (peak - base + mdp_bytes(mdp)) / 2**20
-        policy_mb = 4 * args.horizon * S * args.actions / 2**20
-        print(f"{S:>8} {mdp.nnz:>10} {t:>8.3f} {t / (mdp.nnz * args.horizon) * 1e9:>11.2f} {peak_mb:>8.0f} "
-              f"{mdp_bytes(mdp) / 2**20:>7.0f} {policy_mb:>9.0f}")
-        del mdp
+        peak_mb = (peak - base + mdp_bytes(mdp) + lay.nbytes) / 2**20
+        t_exact = best_time(lambda: iteration("exact"), 3 if S <= 10**4 else 1)
+        _, e_exact = iteration("exact") if S <= 10**4 else (None, None)
+        if e_exact is None:  # big sizes: one exact run only, timed above; rerun for the numbers is too slow
+            t1 = time.perf_counter()
+            _, e_exact = iteration("exact")
+            t_exact = min(t_exact, time.perf_counter() - t1)
+        rel = np.abs(e_fast - e_exact).max() / np.abs(e_exact).max()
+        print(f"{S:>8} {mdp.nnz:>10} {t_fast:>8.3f} {t_fast / (mdp.nnz * args.horizon) * 1e9:>11.2f} "
+              f"{peak_mb:>8.0f} {mdp_bytes(mdp) / 2**20:>7.0f} {lay.nbytes / 2**20:>9.0f} {build_s:>8.2f} "
+              f"{t_exact:>8.3f} {t_exact / t_fast:>7.1f}x {rel:>8.1e}")
+        del mdp, lay
         gc.collect()
 
 
@@ -107,6 +134,7 @@ def main() -> None:
     parser.add_argument("--branch", type=int, default=5)
     parser.add_argument("--features", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeat", type=int, default=3, help="fast-path timing repeats for S > 1e4 (best kept)")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     if args.imitation_sizes:

@@ -20,7 +20,7 @@ the successors of one step are spread over all ``S`` states with no locality, so
 ``V[succ]`` is a random access into an ``8 S``-byte vector (8 MB at ``S = 1e6``, beyond a 2 MB L2): the
 cost is cache misses, not bandwidth. Sorting a panel's ~``15 P`` entries by successor turns those accesses
 into one ascending sweep the hardware prefetcher follows, and moves the random access to the panel's
-``A * P`` accumulator (320 KB, L2-resident). The backward step (:func:`_backward_step`) gathers, adds the
+``A * P`` float64 accumulator (512 KB, L2-resident). The backward step (:func:`_backward_step`) gathers, adds the
 reward and writes ``V`` and the policy per panel in one pass; the forward step (:func:`_forward_step`)
 scatters ``D[t, s] pi[t, s, a] P(s' | s, a)`` in the same ascending order into one private occupancy buffer
 per thread part (no atomics) and adds ``D[t] pi[t]`` to the visitation counts.
@@ -45,8 +45,8 @@ except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
 
 def panel_size(n_actions: int) -> int:
-    """States per panel: 8192 (accumulator ``8 A P`` bytes = 320 KB at ``A = 5``), fewer if ``A > 8``."""
-    return max(1, min(8192, 2**16 // int(n_actions)))
+    """States per panel: ``2**16 // A`` (the most a uint16 local row allows; accumulator ``8 A P`` = 512 KB)."""
+    return max(1, 2**16 // int(n_actions))
 
 
 @dataclass(frozen=True, eq=False)
@@ -90,7 +90,7 @@ def build_layout(transitions, n_actions: int, panel: int | None = None) -> Layou
     """
     T = transitions
     A, S = int(n_actions), T.shape[1]
-    P = panel_size(A) if panel is None else int(panel)
+    P = min(panel_size(A), max(S, 1)) if panel is None else int(panel)
     if not 1 <= P * A <= 2**16:
         raise ValueError(f"panel * n_actions must lie in [1, 65536], got {P} * {A}")
     lens = np.diff(T.indptr)
@@ -197,10 +197,13 @@ if HAVE_NUMBA:
         for i in range(z.shape[0]):
             out_z[i] = _log_pos(z[i])
 
-    def _backward_step(P, panel_entry, succ, prob, row, R, rstride, v, g, pol, vout):
-        """``Q = R + g * T v`` (``v`` empty: ``Q = R``), ``vout = logsumexp_a Q``, ``pol[a] = exp(Q[a] - vout)``."""
+    def _backward_step(P, panel_entry, succ, prob, row, R, rstride, w, c, g, pol, vout, wout, c_out, vsum):
+        """One soft backup. ``Q = R + g * (T w + c)`` with ``w`` the next value minus its centre ``c`` in float32
+        (``w`` empty: ``Q = R``); ``vout = logsumexp_a Q`` (float64), ``pol[a] = exp(Q[a] - vout)``,
+        ``wout = vout - c_out`` (float32) and ``vsum[b]`` the sum of ``vout`` over panel ``b``."""
         A, S = pol.shape
-        has_next = v.shape[0] > 0
+        has_next = w.shape[0] > 0
+        gc = g * c if has_next else 0.0
         for b in prange(panel_entry.shape[0] - 1):
             s0 = b * P
             n = min(P, S - s0)
@@ -210,13 +213,13 @@ if HAVE_NUMBA:
             z = np.zeros(P)
             if has_next:
                 for e in range(panel_entry[b], panel_entry[b + 1]):
-                    qf[row[e]] += prob[e] * v[succ[e]]
+                    qf[row[e]] += prob[e] * w[succ[e]]
             for i in range(n):
                 m[i] = -np.inf
             for a in range(A):
                 ra = R[a * rstride]
                 for i in range(n):
-                    x = ra[s0 + i] + g * q[a, i]
+                    x = ra[s0 + i] + (g * q[a, i] + gc)
                     q[a, i] = x
                     m[i] = max(m[i], x)
             for a in range(A):
@@ -224,9 +227,14 @@ if HAVE_NUMBA:
                     e = _exp_neg(q[a, i] - m[i])
                     q[a, i] = e
                     z[i] += e
+            acc = 0.0
             for i in range(n):
-                vout[s0 + i] = m[i] + _log_pos(z[i])
+                v = m[i] + _log_pos(z[i])
+                vout[s0 + i] = v
+                wout[s0 + i] = v - c_out
+                acc += v
                 z[i] = 1.0 / z[i]
+            vsum[b] = acc
             for a in range(A):
                 pa = pol[a]
                 for i in range(n):
@@ -276,8 +284,8 @@ if HAVE_NUMBA:
     # (which can take milliseconds on a loaded machine) would cost more than the step itself
     _KERNELS = {
         par: (
-            njit(parallel=par, cache=True, boundscheck=False)(_backward_step),
-            njit(parallel=par, cache=True, boundscheck=False)(_forward_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_backward_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_forward_step),
         )
         for par in (True, False)
     }
@@ -300,6 +308,11 @@ def backward(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Soft backward pass.
 
+    The next-step value is gathered as float32 *centred* values ``V - c`` (``c``: the mean of the previous
+    step's ``V``, so ``|V - c|`` is a spread, not the ``O(H |r|)`` size of ``V``), and the backup adds ``c``
+    back (``sum_s' P(s'|s,a) = 1``, as :class:`FiniteMDP` validates to 1e-8). This halves the gathered bytes
+    and keeps the rounding relative to the spread of ``V``.
+
     Args:
         R: ``(1, S)`` or ``(A, S)`` float64 reward (action-major, as :func:`planning.reward_as` returns).
 
@@ -310,12 +323,16 @@ def backward(
     R = np.ascontiguousarray(R, dtype=np.float64)
     rstride = 0 if R.shape[0] == 1 else 1
     pol = np.empty((horizon, A, S), dtype=dtype)
-    v_next, v = np.empty(0), np.empty(S)
+    v = np.empty(S)
+    w_next, w = np.empty(0, dtype=np.float32), np.empty(S, dtype=np.float32)
+    vsum = np.empty(lay.n_panels)
+    c_next, c_out = 0.0, float(R.mean())
     step = _KERNELS[_parallel(lay, parallel)][0]
     for t in range(horizon - 1, -1, -1):
-        step(*_args(lay), R, rstride, v_next, float(g), pol[t], v)
-        v_next, v = v, (np.empty(S) if v_next.shape[0] == 0 else v_next)
-    return pol, v_next
+        step(*_args(lay), R, rstride, w_next, c_next, float(g), pol[t], v, w, c_out, vsum)
+        c_next, c_out = c_out, float(vsum.sum()) / S
+        w_next, w = w, (np.empty(S, dtype=np.float32) if w_next.shape[0] == 0 else w_next)
+    return pol, v
 
 
 def forward(
