@@ -11,12 +11,13 @@ state-action). Two tables, each measured in one run on one machine:
    Skipped, with a note, when that venv does not exist (build it with ``scripts/crosscheck_imitation.py``).
 2. *scaling*: one full MaxEnt iteration (:func:`irl_gym.tabular.maxent_gradient`: soft backward pass with a
    float32 policy, forward occupancy pass, feature contraction) on the fast backend (numba kernels,
-   :mod:`irl_gym.tabular._fast`): its best time, the time per ``nnz * H``, the peak memory (the MDP's arrays
-   plus the fast layout plus the peak traced during the iteration, by ``tracemalloc``; numba's per-thread
-   scratch, ``~2 * 8 A P`` bytes per thread, is not traced), then the exact (scipy) path's time in the same run,
-   the speed-up, and the relative difference of the expected feature counts of the two paths. The one-time
-   costs are printed apart: numba's first-call compile (or ``cache=True`` load) before the table, and the
-   layout build per MDP in its own column; neither is in the iteration time.
+   :mod:`irl_gym.tabular._fast`): its best time on all numba threads and on one, the first call's time (which
+   pays page faults on the fresh policy buffer it then keeps), the time per ``nnz * H``, the peak memory (the
+   MDP's arrays plus the fast layout plus the peak traced during the first call by ``tracemalloc``; numba's
+   per-task scratch, ``<= 1 MB`` per thread, is not traced), then the exact (scipy) path's time in the same
+   run, the speed-up, and the relative difference of the expected feature counts of the two paths. One-time
+   costs are printed apart: numba's first call (compile, or ``cache=True`` load) above the table, and the
+   layout build per MDP in its own column; neither is in an iteration time.
 """
 
 from __future__ import annotations
@@ -78,18 +79,20 @@ def bench_vs_imitation(args, rng) -> None:
 def bench_scaling(args, rng) -> None:
     import numba
 
+    n_threads = numba.get_num_threads()
     t0 = time.perf_counter()
     tiny = random_mdp(50, args.actions, args.branch, 3, np.random.default_rng(0), n_features=args.features)
-    for parallel in (False, True):  # compile (or load from numba's cache) both builds of both kernels
+    for parallel in (False, True):  # compile (or load from numba's cache) both builds of every kernel
         lay = _fast.build_layout(tiny.transitions, tiny.n_actions)
         pol, _ = _fast.backward(lay, np.zeros((1, 50)), 1.0, 3, parallel=parallel)
         _fast.forward(lay, pol, tiny.initial_dist, False, parallel=parallel)
     compile_s = time.perf_counter() - t0
-    print(f"\n## One MaxEnt iteration (soft backward + forward + gradient), d={args.features} features, "
-          f"fast backend on {numba.get_num_threads()} threads")
-    print(f"(numba first call, compile or cache load, not in the times below: {compile_s:.2f} s)")
-    print(f"{'S':>8} {'nnz':>10} {'fast s':>8} {'ns/(nnz*H)':>11} {'peak MB':>8} {'MDP MB':>7} {'layout MB':>9} "
-          f"{'build s':>8} {'exact s':>8} {'speed-up':>8} {'rel dE':>8}")
+    print(f"\n## One MaxEnt iteration (soft backward + forward + gradient), d={args.features} features")
+    print(f"fast backend (numba, {n_threads} threads; '1-thr s': 1 thread). Not in the iteration times: numba's "
+          f"first call (compile or cache load) {compile_s:.2f} s; the layout build per MDP ('build s'). "
+          f"'first s': the first fast call, paying page faults on its fresh policy buffer (reused after).")
+    print(f"{'S':>8} {'nnz':>10} {'fast s':>8} {'1-thr s':>8} {'first s':>8} {'ns/(nnz*H)':>11} {'peak MB':>8} "
+          f"{'MDP MB':>7} {'layout MB':>9} {'build s':>8} {'exact s':>8} {'speed-up':>8} {'rel dE':>8}")
     for S in args.sizes:
         mdp = random_mdp(S, args.actions, args.branch, args.horizon, rng, n_features=args.features)
         w = rng.standard_normal(args.features)
@@ -102,24 +105,30 @@ def bench_scaling(args, rng) -> None:
             return maxent_gradient(mdp, w, phi_demo, backend=backend)
 
         repeat = 5 if S <= 10**4 else args.repeat
-        t_fast = best_time(lambda: iteration("fast"), repeat)
         gc.collect()
-        tracemalloc.start()
+        tracemalloc.start()  # peak of the first call: it also allocates the reused policy buffer
         base, _ = tracemalloc.get_traced_memory()
+        t0 = time.perf_counter()
         _, e_fast = iteration("fast")
+        first_s = time.perf_counter() - t0
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         peak_mb = (peak - base + mdp_bytes(mdp) + lay.nbytes) / 2**20
-        t_exact = best_time(lambda: iteration("exact"), 3 if S <= 10**4 else 1)
-        _, e_exact = iteration("exact") if S <= 10**4 else (None, None)
-        if e_exact is None:  # big sizes: one exact run only, timed above; rerun for the numbers is too slow
-            t1 = time.perf_counter()
-            _, e_exact = iteration("exact")
-            t_exact = min(t_exact, time.perf_counter() - t1)
+        t_fast = best_time(lambda: iteration("fast"), repeat)
+        numba.set_num_threads(1)
+        t_one = best_time(lambda: iteration("fast"), repeat)
+        numba.set_num_threads(n_threads)
+        _fast.release(mdp)  # the exact path's own buffers only, from here on
+        t1 = time.perf_counter()
+        _, e_exact = iteration("exact")
+        t_exact = time.perf_counter() - t1
+        if S <= 10**4:
+            t_exact = min(t_exact, best_time(lambda: iteration("exact"), 3))
         rel = np.abs(e_fast - e_exact).max() / np.abs(e_exact).max()
-        print(f"{S:>8} {mdp.nnz:>10} {t_fast:>8.3f} {t_fast / (mdp.nnz * args.horizon) * 1e9:>11.2f} "
-              f"{peak_mb:>8.0f} {mdp_bytes(mdp) / 2**20:>7.0f} {lay.nbytes / 2**20:>9.0f} {build_s:>8.2f} "
-              f"{t_exact:>8.3f} {t_exact / t_fast:>7.1f}x {rel:>8.1e}")
+        print(f"{S:>8} {mdp.nnz:>10} {t_fast:>8.3f} {t_one:>8.3f} {first_s:>8.3f} "
+              f"{t_fast / (mdp.nnz * args.horizon) * 1e9:>11.2f} {peak_mb:>8.0f} {mdp_bytes(mdp) / 2**20:>7.0f} "
+              f"{lay.nbytes / 2**20:>9.0f} {build_s:>8.2f} {t_exact:>8.3f} {t_exact / t_fast:>7.1f}x {rel:>8.1e}",
+              flush=True)
         del mdp, lay
         gc.collect()
 

@@ -29,7 +29,7 @@ RTOL = 1e-5
 def with_panel(mdp: FiniteMDP, panel: int | None) -> FiniteMDP:
     """Install a layout with small panels, so the kernels cross panel (and thread-part) boundaries."""
     if panel is not None:
-        _fast._LAYOUTS[mdp] = _fast.build_layout(mdp.transitions, mdp.n_actions, panel=panel)
+        _fast._LAYOUTS[mdp] = _fast.build_layout(mdp.transitions, mdp.n_actions, panel=panel, tpanel=panel + 4)
     return mdp
 
 
@@ -48,7 +48,7 @@ def test_polynomial_exp_and_log():
 
 def test_layout_holds_every_entry():
     mdp = random_mdp(50, 3, 4, 5, np.random.default_rng(0))
-    lay = _fast.build_layout(mdp.transitions, 3, panel=8)
+    lay = _fast.build_layout(mdp.transitions, 3, panel=8, tpanel=12)
     assert lay.n_panels == 7 and lay.panel_entry[-1] == mdp.nnz
     panel = np.repeat(np.arange(lay.n_panels), np.diff(lay.panel_entry))
     a, i = np.divmod(lay.row.astype(np.int64), 8)
@@ -57,6 +57,15 @@ def test_layout_holds_every_entry():
     assert np.abs(rebuilt - mdp.transitions.toarray()).max() < 1e-7
     for b in range(lay.n_panels):  # ascending successors within each panel
         assert np.all(np.diff(lay.succ[lay.panel_entry[b]: lay.panel_entry[b + 1]]) >= 0)
+    # the transposed (forward) copy: 5 panels of 12 successors, ascending source state-action within each
+    assert lay.tpanel_entry.shape == (6,) and lay.tpanel_entry[-1] == mdp.nnz
+    tpanel = np.repeat(np.arange(5), np.diff(lay.tpanel_entry))
+    s, a = np.divmod(lay.tsrc.astype(np.int64), 3)
+    rebuilt = np.zeros((3 * 50, 50))
+    np.add.at(rebuilt, (a * 50 + s, tpanel * 12 + lay.tdst), lay.tprob)
+    assert np.abs(rebuilt - mdp.transitions.toarray()).max() < 1e-7
+    for b in range(5):
+        assert np.all(np.diff(lay.tsrc[lay.tpanel_entry[b]: lay.tpanel_entry[b + 1]]) >= 0)
 
 
 @pytest.mark.parametrize("panel", [None, 7])

@@ -1,36 +1,50 @@
-"""Fast backend for large MDPs: fused numba kernels on a panel-blocked, column-sorted float32 layout.
+"""Fast backend for large MDPs: fused numba kernels on panel-blocked, sorted float32 copies of the transitions.
 
 Used by :func:`~irl_gym.tabular.planning.soft_policy`, :func:`~irl_gym.tabular.planning.forward_visitation`,
 :func:`~irl_gym.tabular.maxent.maxent_gradient` and :func:`~irl_gym.tabular.maxent.maxent_irl` with
 ``backend="fast"`` (or ``"auto"`` on large MDPs). It computes the same MCE recursions as the exact path, with
 these differences:
 
-* transition probabilities are stored as **float32** (relative rounding ``<= 6e-8`` per entry, so a row sums
-  to 1 only to ``~1e-7``); values, ``Q``, occupancies and counts are accumulated in float64;
-* ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``);
-* the soft policy is stored in the requested dtype (float32 by default, as on the exact path);
-* the forward pass sums its per-thread occupancy parts in a fixed order (deterministic for a thread count).
+* transition probabilities are stored as **float32** (relative rounding ``<= 6e-8`` per entry); ``Q``, ``V``,
+  occupancies and counts are accumulated in float64;
+* the next-step value is gathered as float32 ``V - c`` (``c`` its mean) and ``c`` added back, i.e. rows are
+  taken to sum to exactly 1 (:class:`FiniteMDP` validates them to 1e-8);
+* the forward pass carries ``D[t] pi[t]`` as float32 between its two kernels;
+* ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``); ``exp(Q_a - V) < e**-80``
+  is flushed to 0, and so are state-action masses ``< 1e-250`` (this keeps subnormals, which cost a
+  microcode assist each, out of the loops);
+* the soft policy is stored in the requested dtype (float32 by default, as on the exact path).
 
-Expected feature counts agree with the exact float64 path to ``~1e-7`` relative (the tests check ``1e-5``).
+Results are deterministic (every sum has a fixed order). Expected feature counts agree with the exact float64
+path to ``~1e-7`` relative (measured 2e-8 to 1e-7 on random MDPs up to ``S = 1e6``; the tests check 1e-5).
 
-Layout (:func:`layout`, built once per MDP and cached): the states are cut into *panels* of ``P`` consecutive
-states (``P * A <= 2**16``); a panel's entries (all its actions) are stored together, **sorted by successor**,
-each as (successor int32, probability float32, local row ``a * P + i`` uint16): 10 bytes. On a random MDP
-the successors of one step are spread over all ``S`` states with no locality, so a row-ordered gather
-``V[succ]`` is a random access into an ``8 S``-byte vector (8 MB at ``S = 1e6``, beyond a 2 MB L2): the
-cost is cache misses, not bandwidth. Sorting a panel's ~``15 P`` entries by successor turns those accesses
-into one ascending sweep the hardware prefetcher follows, and moves the random access to the panel's
-``A * P`` float64 accumulator (512 KB, L2-resident). The backward step (:func:`_backward_step`) gathers, adds the
-reward and writes ``V`` and the policy per panel in one pass; the forward step (:func:`_forward_step`)
-scatters ``D[t, s] pi[t, s, a] P(s' | s, a)`` in the same ascending order into one private occupancy buffer
-per thread part (no atomics) and adds ``D[t] pi[t]`` to the visitation counts.
+Layout (:func:`layout`, built once per MDP and cached with it: ``~22 bytes`` per transition, 330 MB at
+nnz = 15M). On a random MDP the successors of one step are spread over all ``S`` states with no locality, so a
+row-ordered gather ``V[succ]`` is a random access into an ``8 S``-byte vector (8 MB at ``S = 1e6``, beyond a
+2 MB L2): the cost is cache misses, not arithmetic. Both passes therefore work on *panels* of states whose
+entries are sorted so that the big vector is swept in ascending order (the hardware prefetcher follows it)
+and the random access lands in a panel-sized accumulator that stays in L2:
+
+* backward copy: panels of ``P = 2**16 // A`` source states; a panel's entries (all its actions), sorted by
+  successor, each (successor int32, probability float32, local row ``a * P + i`` uint16), 10 bytes.
+  :func:`_backward_step` gathers the centred float32 next value (4 MB at ``S = 1e6``) into the panel's
+  ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, all in one pass;
+* forward copy: panels of ``TPANEL = 2**17`` *successor* states; entries sorted by source state-action
+  ``s * A + a``, each (source int32, probability float32, local successor uint32), 12 bytes.
+  :func:`_mix_step` forms ``x = D[t] pi[t]`` (float32, state-major) and adds it to the counts;
+  :func:`_push_step` gathers ``D[t+1]`` panel by panel (no scatter, so no atomics and no per-thread copies).
+
+Per step at ``S = 1e6, A = 5``, nnz = 15M, that is ~150 MB of entries plus 76 ascending sweeps of the 4 MB value
+vector (~0.3 GB) backward, and ~180 MB of entries plus 8 sweeps of the 20 MB ``x`` (~0.16 GB) forward: about
+0.9 GB per backward + forward step, 46 GB per MaxEnt iteration (``H = 50``). At the ~12 GB/s one core streams
+that is ~3.8 s on one core; the ``<= 2 s`` goal needs both cores of a 2-core machine streaming at full rate.
 """
 
 from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -58,6 +72,9 @@ class Layout:
         panel_entry: ``(n_panels + 1,)`` int64 offsets of each panel's entries.
         succ: ``(nnz,)`` int32 successor, ascending within a panel; ``prob``: ``(nnz,)`` float32;
         row: ``(nnz,)`` uint16 local row ``a * P + (s - b P)`` of the entry's state-action.
+        tpanel, tpanel_entry, tsrc, tprob, tdst: the transposed copy for the forward pass: panels of ``tpanel``
+            *successor* states; within one, entries sorted by source state-action ``tsrc = s * A + a``
+            (int32), with ``tprob`` float32 and ``tdst`` (uint32) the successor's offset in its panel.
     """
 
     n_states: int
@@ -67,6 +84,13 @@ class Layout:
     succ: np.ndarray
     prob: np.ndarray
     row: np.ndarray
+    tpanel: int
+    tpanel_entry: np.ndarray
+    tsrc: np.ndarray
+    tprob: np.ndarray
+    tdst: np.ndarray
+    scratch: dict = field(default_factory=dict, repr=False)
+    """Reusable buffers (see :func:`workspace`)."""
 
     @property
     def n_panels(self) -> int:
@@ -74,53 +98,83 @@ class Layout:
 
     @property
     def nbytes(self) -> int:
-        return self.panel_entry.nbytes + self.succ.nbytes + self.prob.nbytes + self.row.nbytes
-
-    def parts(self, n_parts: int) -> np.ndarray:
-        """``(n_parts+1,)`` panel boundaries splitting the entries into near-equal contiguous parts."""
-        nnz = self.succ.shape[0]
-        cuts = np.searchsorted(self.panel_entry[:-1], np.arange(1, n_parts) * nnz / n_parts)
-        return np.unique(np.concatenate([[0], cuts, [self.n_panels]])).astype(np.int64)
+        return sum(x.nbytes for x in (self.panel_entry, self.succ, self.prob, self.row, self.tpanel_entry,
+                                      self.tsrc, self.tprob, self.tdst))
 
 
-def build_layout(transitions, n_actions: int, panel: int | None = None) -> Layout:
+TPANEL = 2**17
+"""Successor states per forward panel (float64 accumulator: 1 MB)."""
+
+
+def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: int | None = None) -> Layout:
     """The :class:`Layout` of an action-major ``(A*S, S)`` CSR (vectorised numpy; a few seconds at nnz = 15M).
 
-    ``panel`` overrides :func:`panel_size` (the tests use small panels to cross panel boundaries).
+    ``panel`` / ``tpanel`` override :func:`panel_size` / :data:`TPANEL` (the tests use small panels).
     """
     T = transitions
     A, S = int(n_actions), T.shape[1]
     P = min(panel_size(A), max(S, 1)) if panel is None else int(panel)
     if not 1 <= P * A <= 2**16:
         raise ValueError(f"panel * n_actions must lie in [1, 65536], got {P} * {A}")
+    P2 = min(TPANEL, max(S, 1)) if tpanel is None else int(tpanel)
     lens = np.diff(T.indptr)
     r = np.repeat(np.arange(A * S, dtype=np.int64), lens)  # CSR row a*S + s of each entry
     a, s = np.divmod(r, S)
     del r
+    col = T.indices.astype(np.int64)
+    # backward copy: panels of P source states, entries by successor
     panel = s // P
-    key = panel * S + T.indices  # (panel, successor), both ascending
-    order = np.argsort(key, kind="stable")
-    del key
+    order = np.argsort(panel * S + col, kind="stable")
     row = (a * P + (s - panel * P)).astype(np.uint16)[order]
-    del a, s
     n_panels = -(-S // P)
     panel_entry = np.searchsorted(panel[order], np.arange(n_panels + 1)).astype(np.int64)
     del panel
-    succ = T.indices[order].astype(np.int32)
+    succ = col[order].astype(np.int32)
     prob = T.data[order].astype(np.float32)
-    return Layout(S, A, P, panel_entry, succ, prob, row)
+    # forward copy: panels of P2 successor states, entries by source state-action s*A + a
+    src = s * A + a
+    del a, s
+    tp = col // P2
+    order = np.argsort(tp * (A * S) + src, kind="stable")
+    n_tp = -(-S // P2)
+    tpanel_entry = np.searchsorted(tp[order], np.arange(n_tp + 1)).astype(np.int64)
+    tdst = (col - tp * P2).astype(np.uint32)[order]
+    del tp, col
+    tsrc = src[order].astype(np.int32)
+    tprob = T.data[order].astype(np.float32)
+    return Layout(S, A, P, panel_entry, succ, prob, row, P2, tpanel_entry, tsrc, tprob, tdst)
 
 
 _LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def layout(mdp) -> Layout:
-    """The cached :class:`Layout` of ``mdp`` (built on first use; freed with the MDP)."""
+    """The cached :class:`Layout` of ``mdp`` (built on first use; freed with the MDP, or by :func:`release`)."""
     lay = _LAYOUTS.get(mdp)
     if lay is None:
         lay = build_layout(mdp.transitions, mdp.n_actions)
         _LAYOUTS[mdp] = lay
     return lay
+
+
+def release(mdp) -> None:
+    """Drop ``mdp``'s cached layout and its workspace buffers."""
+    _LAYOUTS.pop(mdp, None)
+
+
+def workspace(lay: Layout, shape: tuple, dtype) -> np.ndarray:
+    """A buffer kept with the layout and handed out again on the next call with the same shape and dtype.
+
+    Fresh large arrays are paid for in page faults on first touch (about 2 s per GB on the benchmark VM, more
+    than the passes themselves), so the MaxEnt loops reuse one policy buffer across iterations. The caller
+    must be done with the previous contents.
+    """
+    key = (tuple(shape), np.dtype(dtype).str)
+    buf = lay.scratch.get(key)
+    if buf is None:
+        lay.scratch.clear()  # one buffer at a time: a new horizon or dtype replaces the old one
+        buf = lay.scratch[key] = np.empty(shape, dtype=dtype)
+    return buf
 
 
 # ------------------------------------------------------------------------------------------- kernels
@@ -224,7 +278,10 @@ if HAVE_NUMBA:
                     m[i] = max(m[i], x)
             for a in range(A):
                 for i in range(n):
-                    e = _exp_neg(q[a, i] - m[i])
+                    x = q[a, i] - m[i]
+                    # flush exp(x) < e**-80 (~2e-35) to 0: relative to z >= 1 it is below any rounding, and it
+                    # keeps float32 policies out of subnormals (which take a slow microcode path)
+                    e = _exp_neg(x) if x > -80.0 else 0.0
                     q[a, i] = e
                     z[i] += e
             acc = 0.0
@@ -240,52 +297,46 @@ if HAVE_NUMBA:
                 for i in range(n):
                     pa[s0 + i] = q[a, i] * z[i]
 
-    def _forward_step(P, panel_entry, succ, prob, row, parts, pol, d_cur, d_next, counts, scatter):
-        """One occupancy step. ``D[t] = sum_k d_cur[k]`` (then zeroed); ``counts[a] += D[t] pi[t, a]`` (or, with
-        one row, ``sum_a``); if ``scatter``, part ``k`` adds ``D[t, s] pi[t, s, a] P(s'|s, a)`` to ``d_next[k]``."""
+    def _mix_step(pol, d, x, counts):
+        """``x[s*A + a] = D[t, s] pi[t, s, a]`` (float32, flushed below 1e-250) and ``counts += `` it (float64;
+        ``counts`` ``(A, S)``, or one row: summed over actions)."""
         A, S = pol.shape
-        n_sum = d_cur.shape[0]
         per_action = counts.shape[0] > 1
-        for part in prange(parts.shape[0] - 1):
-            out = d_next[part]
-            x = np.zeros((A, P))
-            xf = x.reshape(A * P)
-            d = np.empty(P)
-            for b in range(parts[part], parts[part + 1]):
-                s0 = b * P
-                n = min(P, S - s0)
-                for i in range(n):
-                    d[i] = 0.0
-                for k in range(n_sum):
-                    dk = d_cur[k]
-                    for i in range(n):
-                        d[i] += dk[s0 + i]
-                        dk[s0 + i] = 0.0
+        n_chunks = (S + 4095) // 4096
+        for c in prange(n_chunks):
+            for s in range(c * 4096, min(S, (c + 1) * 4096)):
+                ds = d[s]
+                tot = 0.0
                 for a in range(A):
-                    pa = pol[a]
-                    for i in range(n):
-                        x[a, i] = d[i] * pa[s0 + i]
-                if per_action:
-                    for a in range(A):
-                        ca = counts[a]
-                        for i in range(n):
-                            ca[s0 + i] += x[a, i]
-                else:
-                    c0 = counts[0]
-                    for a in range(A):
-                        for i in range(n):
-                            c0[s0 + i] += x[a, i]
-                if scatter:
-                    for e in range(panel_entry[b], panel_entry[b + 1]):
-                        out[succ[e]] += xf[row[e]] * prob[e]
+                    xa = ds * pol[a, s]
+                    xa = xa if xa > 1e-250 else 0.0  # no subnormals (slow) downstream
+                    x[s * A + a] = xa
+                    if per_action:
+                        counts[a, s] += xa
+                    else:
+                        tot += xa
+                if not per_action:
+                    counts[0, s] += tot
 
+    def _push_step(P2, tpanel_entry, tsrc, tprob, tdst, x, d_next):
+        """``D[t+1, s'] = sum_{s, a} x[s*A + a] P(s'|s, a)``, one successor panel per task (a gather: no races)."""
+        S = d_next.shape[0]
+        for b in prange(tpanel_entry.shape[0] - 1):
+            s0 = b * P2
+            n = min(P2, S - s0)
+            acc = np.zeros(P2)
+            for e in range(tpanel_entry[b], tpanel_entry[b + 1]):
+                acc[tdst[e]] += x[tsrc[e]] * tprob[e]
+            for i in range(n):
+                d_next[s0 + i] = acc[i]
 
     # a parallel and a serial build of each step: below PARALLEL_MIN_NNZ the thread start-up and barrier
     # (which can take milliseconds on a loaded machine) would cost more than the step itself
     _KERNELS = {
         par: (
             njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_backward_step),
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_forward_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_mix_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_push_step),
         )
         for par in (True, False)
     }
@@ -304,7 +355,8 @@ def _parallel(lay: Layout, parallel: bool | None) -> bool:
 
 
 def backward(
-    lay: Layout, R: np.ndarray, g: float, horizon: int, dtype=np.float32, parallel: bool | None = None
+    lay: Layout, R: np.ndarray, g: float, horizon: int, dtype=np.float32, parallel: bool | None = None,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Soft backward pass.
 
@@ -315,6 +367,7 @@ def backward(
 
     Args:
         R: ``(1, S)`` or ``(A, S)`` float64 reward (action-major, as :func:`planning.reward_as` returns).
+        out: a C-contiguous ``(H, A, S)`` buffer for the policy (e.g. from :func:`workspace`); its dtype wins.
 
     Returns:
         ``policy (H, A, S)`` in ``dtype`` and ``V0 (S,)`` float64.
@@ -322,7 +375,9 @@ def backward(
     A, S = lay.n_actions, lay.n_states
     R = np.ascontiguousarray(R, dtype=np.float64)
     rstride = 0 if R.shape[0] == 1 else 1
-    pol = np.empty((horizon, A, S), dtype=dtype)
+    pol = np.empty((horizon, A, S), dtype=dtype) if out is None else out
+    if pol.shape != (horizon, A, S) or not pol.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous {(horizon, A, S)} array")
     v = np.empty(S)
     w_next, w = np.empty(0, dtype=np.float32), np.empty(S, dtype=np.float32)
     vsum = np.empty(lay.n_panels)
@@ -340,21 +395,23 @@ def forward(
 ) -> np.ndarray:
     """Visitation counts ``sum_{t<H} D[t] pi[t]``: ``(A, S)``, or ``(1, S)`` summed over actions.
 
+    Each step forms ``x = D[t] pi[t]`` (float32, state-major) and gathers ``D[t+1]`` panel by panel from the
+    transposed copy, whose entries within a panel run in ascending ``x`` order.
+
     Args:
         pol: ``(H, A, S)`` policy (any float dtype; each ``pol[t]`` C-contiguous).
         start: ``(S,)`` float64 start distribution.
     """
     A, S = lay.n_actions, lay.n_states
     H = pol.shape[0]
-    par = _parallel(lay, parallel)
-    step = _KERNELS[par][1]
-    parts = lay.parts(max(1, numba.get_num_threads()) if par else 1)
-    n_parts = parts.shape[0] - 1
-    d_cur = np.zeros((n_parts, S))
-    d_next = np.zeros((n_parts, S))
-    d_cur[0] = start
+    _, mix, push = _KERNELS[_parallel(lay, parallel)]
+    tp = (lay.tpanel, lay.tpanel_entry, lay.tsrc, lay.tprob, lay.tdst)
+    d, d_next = np.array(start, dtype=np.float64), np.empty(S)
+    x = np.empty(S * A, dtype=np.float32)
     counts = np.zeros((A if per_action else 1, S))
     for t in range(H):
-        step(*_args(lay), parts, np.ascontiguousarray(pol[t]), d_cur, d_next, counts, t + 1 < H)
-        d_cur, d_next = d_next, d_cur
+        mix(np.ascontiguousarray(pol[t]), d, x, counts)
+        if t + 1 < H:
+            push(*tp, x, d_next)
+            d, d_next = d_next, d
     return counts

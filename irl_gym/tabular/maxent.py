@@ -170,7 +170,9 @@ def maxent_gradient(
         start_dist: start distribution of the model's paths (default ``mdp.initial_dist``).
         policy_dtype: storage dtype of the soft policy (float32: ``4 H S A`` bytes).
         backend: ``"auto"``, ``"exact"`` or ``"fast"`` (:mod:`irl_gym.tabular.planning`). The fast path keeps
-            per-state counts only (for ``(S, d)`` features) and never un-views its policy.
+            per-state counts only (for ``(S, d)`` features) and writes its policy into a buffer kept with the
+            MDP's cached layout (``4 H S A`` bytes, reused by the next call; :func:`irl_gym.tabular._fast.release`
+            frees it): fresh pages cost more than the passes on large MDPs.
 
     Returns:
         ``grad (d,) = -beta (phi_D - E phi)`` (ascent direction of the log-likelihood) and ``E phi (d,)``.
@@ -178,10 +180,10 @@ def maxent_gradient(
     reward = -beta * mdp.linear_cost(cost_weights)
     if use_fast(mdp, backend, causal):
         lay = _fast.layout(mdp)
-        pol, _ = _fast.backward(lay, reward_as(mdp, reward), mdp.discount, mdp.horizon, policy_dtype)
+        buf = _fast.workspace(lay, (mdp.horizon, mdp.n_actions, mdp.n_states), policy_dtype)
+        pol, _ = _fast.backward(lay, reward_as(mdp, reward), mdp.discount, mdp.horizon, out=buf)
         per_action = mdp.features.ndim == 3
         counts = _fast.forward(lay, pol, _start(mdp, start_dist), per_action)
-        del pol
         expected = feature_counts(mdp, counts.T) if per_action else counts[0] @ mdp.features
     else:
         policy, _ = soft_policy(mdp, reward, causal=causal, dtype=policy_dtype, backend="exact")
@@ -261,13 +263,21 @@ def maxent_irl(
     dtype = np.dtype(config.policy_dtype).type
     base = -np.log(union.duplicate_action_counts()) if config.merge_duplicate_actions else None
     base_at_steps = 0.0 if base is None else base[s_idx, a_idx]  # log-prob of the merged choice
+    fast = use_fast(union, config.backend, config.causal)
+    lay = _fast.layout(union) if fast else None
     history: dict[str, list[float]] = {"gap": [], "log_likelihood": []}
     converged, it = False, 0
     expected = np.zeros_like(demo_features)
     for it in range(1, config.max_iter + 1):
         reward, torch_reward = _reward(union, w, reward_net, config.beta, base)
-        policy, _ = soft_policy(union, reward, causal=config.causal, dtype=dtype, backend=config.backend)
-        model_counts = forward_visitation(union, policy, start, backend=config.backend)
+        if fast:  # as soft_policy + forward_visitation, reusing one policy buffer across iterations
+            buf = _fast.workspace(lay, (union.horizon, union.n_actions, union.n_states), dtype)
+            pol, _ = _fast.backward(lay, reward_as(union, reward), union.discount, union.horizon, out=buf)
+            policy = pol.transpose(0, 2, 1)
+            model_counts = _fast.forward(lay, pol, start, per_action=True).T
+        else:
+            policy, _ = soft_policy(union, reward, causal=config.causal, dtype=dtype, backend="exact")
+            model_counts = forward_visitation(union, policy, start, backend="exact")
         expected = feature_counts(union, model_counts)
         gap = demo_features - expected
         history["gap"].append(float(np.max(np.abs(gap))))
