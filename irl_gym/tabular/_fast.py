@@ -10,7 +10,8 @@ these differences:
 * the next-step value is gathered as float32 ``V - c`` (``c`` its mean) and ``c`` added back, i.e. rows are
   taken to sum to exactly 1 (:class:`FiniteMDP` validates them to 1e-8);
 * the forward pass carries ``D[t] pi[t]`` as float32 between its two kernels;
-* ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``); ``exp(Q_a - V) < e**-80``
+* ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``; fused multiply-adds
+  allowed, no other fast-math); ``exp(Q_a - V) < e**-80``
   is flushed to 0, and so are state-action masses ``< 1e-250`` (this keeps subnormals, which cost a
   microcode assist each, out of the loops);
 * the soft policy is stored in the requested dtype (float32 by default, as on the exact path).
@@ -26,11 +27,11 @@ entries are sorted so that the big vector is swept in ascending order (the hardw
 and the random access lands in a panel-sized accumulator that stays in L2:
 
 * backward copy: panels of ``P = 2**16 // A`` source states; a panel's entries (all its actions), sorted by
-  successor, each (successor int32, probability float32, local row ``a * P + i`` uint16), 10 bytes.
+  successor, each (successor uint32, probability float32, local row ``a * P + i`` uint16), 10 bytes.
   :func:`_backward_step` gathers the centred float32 next value (4 MB at ``S = 1e6``) into the panel's
   ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, all in one pass;
 * forward copy: panels of ``TPANEL = 2**17`` *successor* states; entries sorted by source state-action
-  ``s * A + a``, each (source int32, probability float32, local successor uint32), 12 bytes.
+  ``s * A + a``, each (source uint32, probability float32, local successor uint32), 12 bytes.
   :func:`_mix_step` forms ``x = D[t] pi[t]`` (float32, state-major) and adds it to the counts;
   :func:`_push_step` gathers ``D[t+1]`` panel by panel (no scatter, so no atomics and no per-thread copies).
 
@@ -70,11 +71,11 @@ class Layout:
     Attributes:
         panel: ``P``, states per panel; panel ``b`` holds states ``[b P, min((b+1) P, S))``.
         panel_entry: ``(n_panels + 1,)`` int64 offsets of each panel's entries.
-        succ: ``(nnz,)`` int32 successor, ascending within a panel; ``prob``: ``(nnz,)`` float32;
+        succ: ``(nnz,)`` uint32 successor, ascending within a panel; ``prob``: ``(nnz,)`` float32;
         row: ``(nnz,)`` uint16 local row ``a * P + (s - b P)`` of the entry's state-action.
         tpanel, tpanel_entry, tsrc, tprob, tdst: the transposed copy for the forward pass: panels of ``tpanel``
             *successor* states; within one, entries sorted by source state-action ``tsrc = s * A + a``
-            (int32), with ``tprob`` float32 and ``tdst`` (uint32) the successor's offset in its panel.
+            (uint32), with ``tprob`` float32 and ``tdst`` (uint32) the successor's offset in its panel.
     """
 
     n_states: int
@@ -129,7 +130,7 @@ def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: 
     n_panels = -(-S // P)
     panel_entry = np.searchsorted(panel[order], np.arange(n_panels + 1)).astype(np.int64)
     del panel
-    succ = col[order].astype(np.int32)
+    succ = col[order].astype(np.uint32)  # unsigned: no negative-index wraparound test in the loops
     prob = T.data[order].astype(np.float32)
     # forward copy: panels of P2 successor states, entries by source state-action s*A + a
     src = s * A + a
@@ -140,7 +141,7 @@ def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: 
     tpanel_entry = np.searchsorted(tp[order], np.arange(n_tp + 1)).astype(np.int64)
     tdst = (col - tp * P2).astype(np.uint32)[order]
     del tp, col
-    tsrc = src[order].astype(np.int32)
+    tsrc = src[order].astype(np.uint32)
     tprob = T.data[order].astype(np.float32)
     return Layout(S, A, P, panel_entry, succ, prob, row, P2, tpanel_entry, tsrc, tprob, tdst)
 
@@ -200,7 +201,7 @@ if HAVE_NUMBA:
     _SQRT2 = 1.4142135623730951
     _LN2 = 0.6931471805599453
 
-    @njit(inline="always")
+    @njit(inline="always", fastmath={"contract"})
     def _exp_neg(x):
         """``exp(x)`` for ``x <= 0`` (clamped at -700): Cody-Waite reduction, degree-12 Taylor; rel. err ~1e-15."""
         x = max(x, -700.0)
@@ -221,7 +222,7 @@ if HAVE_NUMBA:
         p = p * r + 1.0
         return p * _i2f((np.int64(k) + 1023) << 52)
 
-    @njit(inline="always")
+    @njit(inline="always", fastmath={"contract"})
     def _log_pos(z):
         """``log(z)`` for a normal ``z > 0``: exponent split, ``2 atanh((m-1)/(m+1))`` series; abs. err ~1e-15."""
         b = _f2i(z)
@@ -275,7 +276,8 @@ if HAVE_NUMBA:
                 for i in range(n):
                     x = ra[s0 + i] + (g * q[a, i] + gc)
                     q[a, i] = x
-                    m[i] = max(m[i], x)
+                    mi = m[i]
+                    m[i] = x if x > mi else mi
             for a in range(A):
                 for i in range(n):
                     x = q[a, i] - m[i]
@@ -284,14 +286,21 @@ if HAVE_NUMBA:
                     e = _exp_neg(x) if x > -80.0 else 0.0
                     q[a, i] = e
                     z[i] += e
-            acc = 0.0
             for i in range(n):
                 v = m[i] + _log_pos(z[i])
+                m[i] = v
                 vout[s0 + i] = v
                 wout[s0 + i] = v - c_out
-                acc += v
                 z[i] = 1.0 / z[i]
-            vsum[b] = acc
+            acc0, acc1, acc2, acc3 = 0.0, 0.0, 0.0, 0.0  # the sum apart, in 4 chains: keeps the loop above SIMD
+            for i in range(0, n - 3, 4):
+                acc0 += m[i]
+                acc1 += m[i + 1]
+                acc2 += m[i + 2]
+                acc3 += m[i + 3]
+            for i in range(n - n % 4, n):
+                acc0 += m[i]
+            vsum[b] = (acc0 + acc1) + (acc2 + acc3)
             for a in range(A):
                 pa = pol[a]
                 for i in range(n):
@@ -330,13 +339,15 @@ if HAVE_NUMBA:
             for i in range(n):
                 d_next[s0 + i] = acc[i]
 
+    # fused multiply-add only (no reassociation, no finite-math assumptions): results stay deterministic
+    _FM = {"contract"}
     # a parallel and a serial build of each step: below PARALLEL_MIN_NNZ the thread start-up and barrier
     # (which can take milliseconds on a loaded machine) would cost more than the step itself
     _KERNELS = {
         par: (
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_backward_step),
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_mix_step),
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy")(_push_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_backward_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_mix_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_push_step),
         )
         for par in (True, False)
     }
