@@ -12,8 +12,8 @@ these differences:
 * the forward pass carries ``D[t] pi[t]`` as float32 between its two kernels;
 * ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``; fused multiply-adds
   allowed, no other fast-math); ``exp(Q_a - V) < e**-80``
-  is flushed to 0, and so are state-action masses ``< 1e-250`` (this keeps subnormals, which cost a
-  microcode assist each, out of the loops);
+  is flushed to 0, and so are state-action masses ``< 1e-250`` in the counts and ``< 1e-37`` in the float32
+  mass carried to the next step (this keeps subnormals, which cost a microcode assist each, out of the loops);
 * the soft policy is stored in the requested dtype (float32 by default, as on the exact path).
 
 Results are deterministic (every sum has a fixed order). Expected feature counts agree with the exact float64
@@ -32,8 +32,8 @@ and the random access lands in a panel-sized accumulator that stays in L2:
   ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, all in one pass;
 * forward copy: panels of ``TPANEL = 2**17`` *successor* states; entries sorted by source state-action
   ``s * A + a``, each (source uint32, probability float32, local successor uint32), 12 bytes.
-  :func:`_mix_step` forms ``x = D[t] pi[t]`` (float32, state-major) and adds it to the counts;
-  :func:`_push_step` gathers ``D[t+1]`` panel by panel (no scatter, so no atomics and no per-thread copies).
+  :func:`_push_step` gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, state-major; no
+  scatter, so no atomics and no per-thread copies) and forms the next ``x`` and the counts from it.
 
 Per step at ``S = 1e6, A = 5``, nnz = 15M, that is ~150 MB of entries plus 76 ascending sweeps of the 4 MB value
 vector (~0.3 GB) backward, and ~180 MB of entries plus 8 sweeps of the 20 MB ``x`` (~0.16 GB) forward: about
@@ -319,7 +319,7 @@ if HAVE_NUMBA:
                 for a in range(A):
                     xa = ds * pol[a, s]
                     xa = xa if xa > 1e-250 else 0.0  # no subnormals (slow) downstream
-                    x[s * A + a] = xa
+                    x[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
                     if per_action:
                         counts[a, s] += xa
                     else:
@@ -327,9 +327,11 @@ if HAVE_NUMBA:
                 if not per_action:
                     counts[0, s] += tot
 
-    def _push_step(P2, tpanel_entry, tsrc, tprob, tdst, x, d_next):
-        """``D[t+1, s'] = sum_{s, a} x[s*A + a] P(s'|s, a)``, one successor panel per task (a gather: no races)."""
-        S = d_next.shape[0]
+    def _push_step(P2, tpanel_entry, tsrc, tprob, tdst, x, pol_next, x_next, counts):
+        """``D[t+1, s'] = sum_{s, a} x[s*A + a] P(s'|s, a)``, one successor panel per task (a gather: no races),
+        then, while the panel is in cache, :func:`_mix_step` for ``t+1``: ``x_next`` and ``counts``."""
+        A, S = pol_next.shape
+        per_action = counts.shape[0] > 1
         for b in prange(tpanel_entry.shape[0] - 1):
             s0 = b * P2
             n = min(P2, S - s0)
@@ -337,7 +339,19 @@ if HAVE_NUMBA:
             for e in range(tpanel_entry[b], tpanel_entry[b + 1]):
                 acc[tdst[e]] += x[tsrc[e]] * tprob[e]
             for i in range(n):
-                d_next[s0 + i] = acc[i]
+                s = s0 + i
+                ds = acc[i]
+                tot = 0.0
+                for a in range(A):
+                    xa = ds * pol_next[a, s]
+                    xa = xa if xa > 1e-250 else 0.0
+                    x_next[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
+                    if per_action:
+                        counts[a, s] += xa
+                    else:
+                        tot += xa
+                if not per_action:
+                    counts[0, s] += tot
 
     # fused multiply-add only (no reassociation, no finite-math assumptions): results stay deterministic
     _FM = {"contract"}
@@ -406,8 +420,9 @@ def forward(
 ) -> np.ndarray:
     """Visitation counts ``sum_{t<H} D[t] pi[t]``: ``(A, S)``, or ``(1, S)`` summed over actions.
 
-    Each step forms ``x = D[t] pi[t]`` (float32, state-major) and gathers ``D[t+1]`` panel by panel from the
-    transposed copy, whose entries within a panel run in ascending ``x`` order.
+    Each step gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, state-major) along the
+    transposed copy, whose entries within a panel run in ascending ``x`` order, and forms the next ``x``
+    from it in the same task (``D`` itself is never stored).
 
     Args:
         pol: ``(H, A, S)`` policy (any float dtype; each ``pol[t]`` C-contiguous).
@@ -417,12 +432,10 @@ def forward(
     H = pol.shape[0]
     _, mix, push = _KERNELS[_parallel(lay, parallel)]
     tp = (lay.tpanel, lay.tpanel_entry, lay.tsrc, lay.tprob, lay.tdst)
-    d, d_next = np.array(start, dtype=np.float64), np.empty(S)
-    x = np.empty(S * A, dtype=np.float32)
+    x, x_next = np.empty(S * A, dtype=np.float32), np.empty(S * A, dtype=np.float32)
     counts = np.zeros((A if per_action else 1, S))
-    for t in range(H):
-        mix(np.ascontiguousarray(pol[t]), d, x, counts)
-        if t + 1 < H:
-            push(*tp, x, d_next)
-            d, d_next = d_next, d
+    mix(np.ascontiguousarray(pol[0]), np.asarray(start, dtype=np.float64), x, counts)
+    for t in range(H - 1):
+        push(*tp, x, np.ascontiguousarray(pol[t + 1]), x_next, counts)
+        x, x_next = x_next, x
     return counts
