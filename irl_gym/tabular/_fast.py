@@ -307,8 +307,9 @@ if HAVE_NUMBA:
                     pa[s0 + i] = q[a, i] * z[i]
 
     def _mix_step(pol, d, x, counts):
-        """``x[s*A + a] = D[t, s] pi[t, s, a]`` (float32, flushed below 1e-250) and ``counts += `` it (float64;
-        ``counts`` ``(A, S)``, or one row: summed over actions)."""
+        """``x[s*A + a] = D[t, s] pi[t, s, a]`` (float32, 0 below 1e-37) and ``counts +=`` it (float64, 0 below
+        1e-250; ``counts`` ``(A, S)``, or one row: summed over actions). Only for ``t = 0``: later steps are
+        fused into :func:`_push_step`."""
         A, S = pol.shape
         per_action = counts.shape[0] > 1
         n_chunks = (S + 4095) // 4096
