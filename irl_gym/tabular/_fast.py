@@ -1,0 +1,442 @@
+"""Fast backend for large MDPs: fused numba kernels on panel-blocked, sorted float32 copies of the transitions.
+
+Used by :func:`~irl_gym.tabular.planning.soft_policy`, :func:`~irl_gym.tabular.planning.forward_visitation`,
+:func:`~irl_gym.tabular.maxent.maxent_gradient` and :func:`~irl_gym.tabular.maxent.maxent_irl` with
+``backend="fast"`` (or ``"auto"`` on large MDPs). It computes the same MCE recursions as the exact path, with
+these differences:
+
+* transition probabilities are stored as **float32** (relative rounding ``<= 6e-8`` per entry); ``Q``, ``V``,
+  occupancies and counts are accumulated in float64;
+* the next-step value is gathered as float32 ``V - c`` (``c`` its mean) and ``c`` added back, i.e. rows are
+  taken to sum to exactly 1 (:class:`FiniteMDP` validates them to 1e-8);
+* the forward pass carries ``D[t] pi[t]`` as float32 between its two kernels;
+* ``exp`` / ``log`` are vectorisable polynomial versions (relative error ``~1e-15``; fused multiply-adds
+  allowed, no other fast-math); ``exp(Q_a - V) < e**-80``
+  is flushed to 0, and so are state-action masses ``< 1e-250`` in the counts and ``< 1e-37`` in the float32
+  mass carried to the next step (this keeps subnormals, which cost a microcode assist each, out of the loops);
+* the soft policy is stored in the requested dtype (float32 by default, as on the exact path).
+
+Results are deterministic (every sum has a fixed order). Expected feature counts agree with the exact float64
+path to ``~1e-7`` relative (measured 2e-8 to 1e-7 on random MDPs up to ``S = 1e6``; the tests check 1e-5).
+
+Layout (:func:`layout`, built once per MDP and cached with it: ``~22 bytes`` per transition, 330 MB at
+nnz = 15M). On a random MDP the successors of one step are spread over all ``S`` states with no locality, so a
+row-ordered gather ``V[succ]`` is a random access into an ``8 S``-byte vector (8 MB at ``S = 1e6``, beyond a
+2 MB L2): the cost is cache misses, not arithmetic. Both passes therefore work on *panels* of states whose
+entries are sorted so that the big vector is swept in ascending order (the hardware prefetcher follows it)
+and the random access lands in a panel-sized accumulator that stays in L2:
+
+* backward copy: panels of ``P = 2**16 // A`` source states; a panel's entries (all its actions), sorted by
+  successor, each (successor uint32, probability float32, local row ``a * P + i`` uint16), 10 bytes.
+  :func:`_backward_step` gathers the centred float32 next value (4 MB at ``S = 1e6``) into the panel's
+  ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, all in one pass;
+* forward copy: panels of ``TPANEL = 2**17`` *successor* states; entries sorted by source state-action
+  ``s * A + a``, each (source uint32, probability float32, local successor uint32), 12 bytes.
+  :func:`_push_step` gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, state-major; no
+  scatter, so no atomics and no per-thread copies) and forms the next ``x`` and the counts from it.
+
+Per step at ``S = 1e6, A = 5``, nnz = 15M, that is ~150 MB of entries plus 76 ascending sweeps of the 4 MB value
+vector (~0.3 GB) backward, and ~180 MB of entries plus 8 sweeps of the 20 MB ``x`` (~0.16 GB) forward: about
+0.9 GB per backward + forward step, 46 GB per MaxEnt iteration (``H = 50``). At the ~12 GB/s one core streams
+that is ~3.8 s on one core; the ``<= 2 s`` goal needs both cores of a 2-core machine streaming at full rate.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+
+try:  # numba is a declared dependency; the exact path works without it
+    import numba
+    from llvmlite import ir
+    from numba import njit, prange, types
+    from numba.extending import intrinsic
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+
+def panel_size(n_actions: int) -> int:
+    """States per panel: ``2**16 // A`` (the most a uint16 local row allows; accumulator ``8 A P`` = 512 KB)."""
+    return max(1, 2**16 // int(n_actions))
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Panel-blocked copy of an MDP's transitions (see the module docstring).
+
+    Attributes:
+        panel: ``P``, states per panel; panel ``b`` holds states ``[b P, min((b+1) P, S))``.
+        panel_entry: ``(n_panels + 1,)`` int64 offsets of each panel's entries.
+        succ: ``(nnz,)`` uint32 successor, ascending within a panel; ``prob``: ``(nnz,)`` float32;
+        row: ``(nnz,)`` uint16 local row ``a * P + (s - b P)`` of the entry's state-action.
+        tpanel, tpanel_entry, tsrc, tprob, tdst: the transposed copy for the forward pass: panels of ``tpanel``
+            *successor* states; within one, entries sorted by source state-action ``tsrc = s * A + a``
+            (uint32), with ``tprob`` float32 and ``tdst`` (uint32) the successor's offset in its panel.
+    """
+
+    n_states: int
+    n_actions: int
+    panel: int
+    panel_entry: np.ndarray
+    succ: np.ndarray
+    prob: np.ndarray
+    row: np.ndarray
+    tpanel: int
+    tpanel_entry: np.ndarray
+    tsrc: np.ndarray
+    tprob: np.ndarray
+    tdst: np.ndarray
+    scratch: dict = field(default_factory=dict, repr=False)
+    """Reusable buffers (see :func:`workspace`)."""
+
+    @property
+    def n_panels(self) -> int:
+        return self.panel_entry.shape[0] - 1
+
+    @property
+    def nbytes(self) -> int:
+        return sum(x.nbytes for x in (self.panel_entry, self.succ, self.prob, self.row, self.tpanel_entry,
+                                      self.tsrc, self.tprob, self.tdst))
+
+
+TPANEL = 2**17
+"""Successor states per forward panel (float64 accumulator: 1 MB)."""
+
+
+def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: int | None = None) -> Layout:
+    """The :class:`Layout` of an action-major ``(A*S, S)`` CSR (vectorised numpy; a few seconds at nnz = 15M).
+
+    ``panel`` / ``tpanel`` override :func:`panel_size` / :data:`TPANEL` (the tests use small panels).
+    """
+    T = transitions
+    A, S = int(n_actions), T.shape[1]
+    P = min(panel_size(A), max(S, 1)) if panel is None else int(panel)
+    if not 1 <= P * A <= 2**16:
+        raise ValueError(f"panel * n_actions must lie in [1, 65536], got {P} * {A}")
+    P2 = min(TPANEL, max(S, 1)) if tpanel is None else int(tpanel)
+    lens = np.diff(T.indptr)
+    r = np.repeat(np.arange(A * S, dtype=np.int64), lens)  # CSR row a*S + s of each entry
+    a, s = np.divmod(r, S)
+    del r
+    col = T.indices.astype(np.int64)
+    # backward copy: panels of P source states, entries by successor
+    panel = s // P
+    order = np.argsort(panel * S + col, kind="stable")
+    row = (a * P + (s - panel * P)).astype(np.uint16)[order]
+    n_panels = -(-S // P)
+    panel_entry = np.searchsorted(panel[order], np.arange(n_panels + 1)).astype(np.int64)
+    del panel
+    succ = col[order].astype(np.uint32)  # unsigned: no negative-index wraparound test in the loops
+    prob = T.data[order].astype(np.float32)
+    # forward copy: panels of P2 successor states, entries by source state-action s*A + a
+    src = s * A + a
+    del a, s
+    tp = col // P2
+    order = np.argsort(tp * (A * S) + src, kind="stable")
+    n_tp = -(-S // P2)
+    tpanel_entry = np.searchsorted(tp[order], np.arange(n_tp + 1)).astype(np.int64)
+    tdst = (col - tp * P2).astype(np.uint32)[order]
+    del tp, col
+    tsrc = src[order].astype(np.uint32)
+    tprob = T.data[order].astype(np.float32)
+    return Layout(S, A, P, panel_entry, succ, prob, row, P2, tpanel_entry, tsrc, tprob, tdst)
+
+
+_LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def layout(mdp) -> Layout:
+    """The cached :class:`Layout` of ``mdp`` (built on first use; freed with the MDP, or by :func:`release`)."""
+    lay = _LAYOUTS.get(mdp)
+    if lay is None:
+        lay = build_layout(mdp.transitions, mdp.n_actions)
+        _LAYOUTS[mdp] = lay
+    return lay
+
+
+def release(mdp) -> None:
+    """Drop ``mdp``'s cached layout and its workspace buffers."""
+    _LAYOUTS.pop(mdp, None)
+
+
+def workspace(lay: Layout, shape: tuple, dtype) -> np.ndarray:
+    """A buffer kept with the layout and handed out again on the next call with the same shape and dtype.
+
+    Fresh large arrays are paid for in page faults on first touch (about 2 s per GB on the benchmark VM, more
+    than the passes themselves), so the MaxEnt loops reuse one policy buffer across iterations. The caller
+    must be done with the previous contents.
+    """
+    key = (tuple(shape), np.dtype(dtype).str)
+    buf = lay.scratch.get(key)
+    if buf is None:
+        lay.scratch.clear()  # one buffer at a time: a new horizon or dtype replaces the old one
+        buf = lay.scratch[key] = np.empty(shape, dtype=dtype)
+    return buf
+
+
+# ------------------------------------------------------------------------------------------- kernels
+if HAVE_NUMBA:
+
+    @intrinsic
+    def _i2f(typingctx, x):
+        def codegen(context, builder, sig, args):
+            return builder.bitcast(args[0], ir.DoubleType())
+
+        return types.float64(types.int64), codegen
+
+    @intrinsic
+    def _f2i(typingctx, x):
+        def codegen(context, builder, sig, args):
+            return builder.bitcast(args[0], ir.IntType(64))
+
+        return types.int64(types.float64), codegen
+
+    _LOG2E = 1.4426950408889634
+    _LN2HI = 6.93147180369123816490e-01
+    _LN2LO = 1.90821492927058770002e-10
+    _SQRT2 = 1.4142135623730951
+    _LN2 = 0.6931471805599453
+
+    @njit(inline="always", fastmath={"contract"})
+    def _exp_neg(x):
+        """``exp(x)`` for ``x <= 0`` (clamped at -700): Cody-Waite reduction, degree-12 Taylor; rel. err ~1e-15."""
+        x = max(x, -700.0)
+        k = math.floor(x * _LOG2E + 0.5)
+        r = (x - k * _LN2HI) - k * _LN2LO
+        p = 1.0 / 479001600.0
+        p = p * r + 1.0 / 39916800.0
+        p = p * r + 1.0 / 3628800.0
+        p = p * r + 1.0 / 362880.0
+        p = p * r + 1.0 / 40320.0
+        p = p * r + 1.0 / 5040.0
+        p = p * r + 1.0 / 720.0
+        p = p * r + 1.0 / 120.0
+        p = p * r + 1.0 / 24.0
+        p = p * r + 1.0 / 6.0
+        p = p * r + 0.5
+        p = p * r + 1.0
+        p = p * r + 1.0
+        return p * _i2f((np.int64(k) + 1023) << 52)
+
+    @njit(inline="always", fastmath={"contract"})
+    def _log_pos(z):
+        """``log(z)`` for a normal ``z > 0``: exponent split, ``2 atanh((m-1)/(m+1))`` series; abs. err ~1e-15."""
+        b = _f2i(z)
+        e = (b >> 52) - 1023
+        m = _i2f((b & 0xFFFFFFFFFFFFF) | (1023 << 52))
+        big = m > _SQRT2
+        m = m * 0.5 if big else m
+        e = e + 1 if big else e
+        f = (m - 1.0) / (m + 1.0)
+        f2 = f * f
+        p = 1.0 / 19.0
+        p = p * f2 + 1.0 / 17.0
+        p = p * f2 + 1.0 / 15.0
+        p = p * f2 + 1.0 / 13.0
+        p = p * f2 + 1.0 / 11.0
+        p = p * f2 + 1.0 / 9.0
+        p = p * f2 + 1.0 / 7.0
+        p = p * f2 + 1.0 / 5.0
+        p = p * f2 + 1.0 / 3.0
+        p = p * f2 + 1.0
+        return 2.0 * f * p + e * _LN2
+
+    @njit(cache=True)
+    def _exp_log_check(x, z, out_x, out_z):  # for the tests
+        for i in range(x.shape[0]):
+            out_x[i] = _exp_neg(x[i])
+        for i in range(z.shape[0]):
+            out_z[i] = _log_pos(z[i])
+
+    def _backward_step(P, panel_entry, succ, prob, row, R, rstride, w, c, g, pol, vout, wout, c_out, vsum):
+        """One soft backup. ``Q = R + g * (T w + c)`` with ``w`` the next value minus its centre ``c`` in float32
+        (``w`` empty: ``Q = R``); ``vout = logsumexp_a Q`` (float64), ``pol[a] = exp(Q[a] - vout)``,
+        ``wout = vout - c_out`` (float32) and ``vsum[b]`` the sum of ``vout`` over panel ``b``."""
+        A, S = pol.shape
+        has_next = w.shape[0] > 0
+        gc = g * c if has_next else 0.0
+        for b in prange(panel_entry.shape[0] - 1):
+            s0 = b * P
+            n = min(P, S - s0)
+            q = np.zeros((A, P))
+            qf = q.reshape(A * P)
+            m = np.empty(P)
+            z = np.zeros(P)
+            if has_next:
+                for e in range(panel_entry[b], panel_entry[b + 1]):
+                    qf[row[e]] += prob[e] * w[succ[e]]
+            for i in range(n):
+                m[i] = -np.inf
+            for a in range(A):
+                ra = R[a * rstride]
+                for i in range(n):
+                    x = ra[s0 + i] + (g * q[a, i] + gc)
+                    q[a, i] = x
+                    mi = m[i]
+                    m[i] = x if x > mi else mi
+            for a in range(A):
+                for i in range(n):
+                    x = q[a, i] - m[i]
+                    # flush exp(x) < e**-80 (~2e-35) to 0: relative to z >= 1 it is below any rounding, and it
+                    # keeps float32 policies out of subnormals (which take a slow microcode path)
+                    e = _exp_neg(x) if x > -80.0 else 0.0
+                    q[a, i] = e
+                    z[i] += e
+            for i in range(n):
+                v = m[i] + _log_pos(z[i])
+                m[i] = v
+                vout[s0 + i] = v
+                wout[s0 + i] = v - c_out
+                z[i] = 1.0 / z[i]
+            acc0, acc1, acc2, acc3 = 0.0, 0.0, 0.0, 0.0  # the sum apart, in 4 chains: keeps the loop above SIMD
+            for i in range(0, n - 3, 4):
+                acc0 += m[i]
+                acc1 += m[i + 1]
+                acc2 += m[i + 2]
+                acc3 += m[i + 3]
+            for i in range(n - n % 4, n):
+                acc0 += m[i]
+            vsum[b] = (acc0 + acc1) + (acc2 + acc3)
+            for a in range(A):
+                pa = pol[a]
+                for i in range(n):
+                    pa[s0 + i] = q[a, i] * z[i]
+
+    def _mix_step(pol, d, x, counts):
+        """``x[s*A + a] = D[t, s] pi[t, s, a]`` (float32, 0 below 1e-37) and ``counts +=`` it (float64, 0 below
+        1e-250; ``counts`` ``(A, S)``, or one row: summed over actions). Only for ``t = 0``: later steps are
+        fused into :func:`_push_step`."""
+        A, S = pol.shape
+        per_action = counts.shape[0] > 1
+        n_chunks = (S + 4095) // 4096
+        for c in prange(n_chunks):
+            for s in range(c * 4096, min(S, (c + 1) * 4096)):
+                ds = d[s]
+                tot = 0.0
+                for a in range(A):
+                    xa = ds * pol[a, s]
+                    xa = xa if xa > 1e-250 else 0.0  # no subnormals (slow) downstream
+                    x[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
+                    if per_action:
+                        counts[a, s] += xa
+                    else:
+                        tot += xa
+                if not per_action:
+                    counts[0, s] += tot
+
+    def _push_step(P2, tpanel_entry, tsrc, tprob, tdst, x, pol_next, x_next, counts):
+        """``D[t+1, s'] = sum_{s, a} x[s*A + a] P(s'|s, a)``, one successor panel per task (a gather: no races),
+        then, while the panel is in cache, :func:`_mix_step` for ``t+1``: ``x_next`` and ``counts``."""
+        A, S = pol_next.shape
+        per_action = counts.shape[0] > 1
+        for b in prange(tpanel_entry.shape[0] - 1):
+            s0 = b * P2
+            n = min(P2, S - s0)
+            acc = np.zeros(P2)
+            for e in range(tpanel_entry[b], tpanel_entry[b + 1]):
+                acc[tdst[e]] += x[tsrc[e]] * tprob[e]
+            for i in range(n):
+                s = s0 + i
+                ds = acc[i]
+                tot = 0.0
+                for a in range(A):
+                    xa = ds * pol_next[a, s]
+                    xa = xa if xa > 1e-250 else 0.0
+                    x_next[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
+                    if per_action:
+                        counts[a, s] += xa
+                    else:
+                        tot += xa
+                if not per_action:
+                    counts[0, s] += tot
+
+    # fused multiply-add only (no reassociation, no finite-math assumptions): results stay deterministic
+    _FM = {"contract"}
+    # a parallel and a serial build of each step: below PARALLEL_MIN_NNZ the thread start-up and barrier
+    # (which can take milliseconds on a loaded machine) would cost more than the step itself
+    _KERNELS = {
+        par: (
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_backward_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_mix_step),
+            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_push_step),
+        )
+        for par in (True, False)
+    }
+
+PARALLEL_MIN_NNZ = 2**20
+"""Layouts with fewer entries run the serial kernels (override with ``parallel=``)."""
+
+
+# ------------------------------------------------------------------------------------------- drivers
+def _args(lay: Layout) -> tuple:
+    return lay.panel, lay.panel_entry, lay.succ, lay.prob, lay.row
+
+
+def _parallel(lay: Layout, parallel: bool | None) -> bool:
+    return lay.succ.shape[0] >= PARALLEL_MIN_NNZ if parallel is None else bool(parallel)
+
+
+def backward(
+    lay: Layout, R: np.ndarray, g: float, horizon: int, dtype=np.float32, parallel: bool | None = None,
+    out: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Soft backward pass.
+
+    The next-step value is gathered as float32 *centred* values ``V - c`` (``c``: the mean of the previous
+    step's ``V``, so ``|V - c|`` is a spread, not the ``O(H |r|)`` size of ``V``), and the backup adds ``c``
+    back (``sum_s' P(s'|s,a) = 1``, as :class:`FiniteMDP` validates to 1e-8). This halves the gathered bytes
+    and keeps the rounding relative to the spread of ``V``.
+
+    Args:
+        R: ``(1, S)`` or ``(A, S)`` float64 reward (action-major, as :func:`planning.reward_as` returns).
+        out: a C-contiguous ``(H, A, S)`` buffer for the policy (e.g. from :func:`workspace`); its dtype wins.
+
+    Returns:
+        ``policy (H, A, S)`` in ``dtype`` and ``V0 (S,)`` float64.
+    """
+    A, S = lay.n_actions, lay.n_states
+    R = np.ascontiguousarray(R, dtype=np.float64)
+    rstride = 0 if R.shape[0] == 1 else 1
+    pol = np.empty((horizon, A, S), dtype=dtype) if out is None else out
+    if pol.shape != (horizon, A, S) or not pol.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous {(horizon, A, S)} array")
+    v = np.empty(S)
+    w_next, w = np.empty(0, dtype=np.float32), np.empty(S, dtype=np.float32)
+    vsum = np.empty(lay.n_panels)
+    c_next, c_out = 0.0, float(R.mean())
+    step = _KERNELS[_parallel(lay, parallel)][0]
+    for t in range(horizon - 1, -1, -1):
+        step(*_args(lay), R, rstride, w_next, c_next, float(g), pol[t], v, w, c_out, vsum)
+        c_next, c_out = c_out, float(vsum.sum()) / S
+        w_next, w = w, (np.empty(S, dtype=np.float32) if w_next.shape[0] == 0 else w_next)
+    return pol, v
+
+
+def forward(
+    lay: Layout, pol: np.ndarray, start: np.ndarray, per_action: bool, parallel: bool | None = None
+) -> np.ndarray:
+    """Visitation counts ``sum_{t<H} D[t] pi[t]``: ``(A, S)``, or ``(1, S)`` summed over actions.
+
+    Each step gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, state-major) along the
+    transposed copy, whose entries within a panel run in ascending ``x`` order, and forms the next ``x``
+    from it in the same task (``D`` itself is never stored).
+
+    Args:
+        pol: ``(H, A, S)`` policy (any float dtype; each ``pol[t]`` C-contiguous).
+        start: ``(S,)`` float64 start distribution.
+    """
+    A, S = lay.n_actions, lay.n_states
+    H = pol.shape[0]
+    _, mix, push = _KERNELS[_parallel(lay, parallel)]
+    tp = (lay.tpanel, lay.tpanel_entry, lay.tsrc, lay.tprob, lay.tdst)
+    x, x_next = np.empty(S * A, dtype=np.float32), np.empty(S * A, dtype=np.float32)
+    counts = np.zeros((A if per_action else 1, S))
+    mix(np.ascontiguousarray(pol[0]), np.asarray(start, dtype=np.float64), x, counts)
+    for t in range(H - 1):
+        push(*tp, x, np.ascontiguousarray(pol[t + 1]), x_next, counts)
+        x, x_next = x_next, x
+    return counts
