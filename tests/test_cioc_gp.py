@@ -108,3 +108,39 @@ def test_bad_gp_inputs_raise_value_errors(problem):
         GPCIOC(gp.dynamics, gp_features, demos, gp_feature_names=("x",))
     with pytest.raises(ValueError, match="params"):
         gp.loglik(params[:-1])
+
+
+def test_residual_start_is_exactly_the_linear_reward(problem):
+    """A linear init over φ_lin only gives y = 0: the GP objective's likelihood is the linear one's."""
+    from irl_gym.cioc import CIOCResult, LinearCIOC
+
+    gp, demos, _ = problem
+    w = torch.tensor([2.0, 0.5], dtype=torch.float64)
+    init = CIOCResult(w, ("u", "v"), 0.0, True)
+    x0 = torch.as_tensor(gp.initial_params(init))
+    y, log_lambda, log_beta, w0 = gp.split(x0)
+    assert torch.equal(y, torch.zeros_like(y)) and torch.equal(w0, w)
+    torch.testing.assert_close(log_lambda, -torch.log(gp.inducing.var(0)))
+    linear = LinearCIOC(gp.dynamics, cost_features, demos).loglik(w, 0.5)
+    torch.testing.assert_close(gp.loglik(x0, 0.5), linear, rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="linear init must have"):
+        gp.initial_params(CIOCResult(torch.ones(3, dtype=torch.float64), ("a", "b", "c"), 0.0, True))
+
+
+def test_length_scale_prior_bounds_the_flat_gp_direction(problem):
+    """λ → 0 makes K rank one: −½ log|K| grows without bound unless the length-scale prior is on."""
+    gp, demos, params = problem
+    bounded = GPCIOC(gp.dynamics, gp_features, demos, linear_features=cost_features, num_inducing=10, sigma=0.2, seed=1,
+                     length_scale_prior=1.0)
+    M, d = gp.inducing.shape
+    flat = params.clone()
+    flat[:M] = 0.1  # constant y: yᵀK⁻¹y stays small as K → β11ᵀ
+    priors = {}
+    for shift in (0.0, -6.0, -12.0):
+        p = flat.clone()
+        p[M : M + d] = gp.log_lambda0 + shift
+        priors[shift] = (float(gp.log_prior(p)), float(bounded.log_prior(p)))
+    assert priors[-12.0][0] > priors[-6.0][0] > priors[0.0][0] + 10.0  # unbounded: collapse is rewarded
+    assert priors[-12.0][1] < priors[-6.0][1] < priors[0.0][1]  # bounded: the prior wins
+    with pytest.raises(ValueError, match="length_scale_prior"):
+        GPCIOC(gp.dynamics, gp_features, demos, length_scale_prior=0.0)

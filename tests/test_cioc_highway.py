@@ -183,8 +183,12 @@ def test_gp_fit_and_its_reward_model_agree_and_round_trip(tmp_path):
     from irl_gym.rewards import load_reward
 
     windows = style_windows("tailgating", [0], horizon=25)[:3]
-    result = fit_highway_gp(windows, num_inducing=8, max_rounds=2)
-    assert result.kind == "gp" and np.isfinite(result.loglik)  # mechanics only: the GP fit is not tuned yet
+    result = fit_highway_gp(windows, num_inducing=8, max_iter=60)
+    assert result.kind == "gp" and np.isfinite(result.loglik)
+    # It starts at the linear optimum (y = 0), so it can only add likelihood; λ stays near the data scale.
+    assert result.extra["loglik_sum"] >= result.extra["linear_loglik"] - 1e-6
+    data_scale = -torch.log(result.gp.inducing.var(0))
+    assert (result.gp.log_lambda - data_scale).abs().max() < 5.0
     demo, others = windows[0]
     X = rollout(demo_kinematics(), demo.x0, demo.actions)
     t = torch.arange(demo.horizon)
@@ -192,3 +196,57 @@ def test_gp_fit_and_its_reward_model_agree_and_round_trip(tmp_path):
     model = load_reward(GPHighwayReward(result).save(tmp_path / "gp.npz"))
     phi = scene_features(others)(X, demo.actions, t).numpy()
     np.testing.assert_allclose(model(phi), stage.detach().numpy(), rtol=1e-9, atol=1e-9)
+
+
+def test_sac_trains_on_the_learned_cioc_reward_and_sees_exactly_it(tmp_path):
+    """300 SAC steps on LearnedReward(continuous highway, CIOC reward): every reward SB3 stores is the model's."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from irl_gym.cioc.highway_learn import learn_cioc, record_cioc_demos
+    from irl_gym.rewards import load_reward
+    from wrappers import LearnedReward
+
+    record_cioc_demos("evasive", [0], tmp_path, max_steps=10)
+    reward = load_reward(learn_cioc(tmp_path, "linear"))
+
+    class Seen(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.pairs = []
+
+        def _on_step(self):
+            for r, info in zip(self.locals["rewards"], self.locals["infos"]):
+                self.pairs.append((float(r), float(reward(info["features"][None])[0]), float(info["env_reward"])))
+            return True
+
+    env = LearnedReward(make_continuous_env({"vehicles_count": 5, "duration": 10}), reward, features=SmoothHighwayFeatures())
+    seen = Seen()
+    model = SAC("MlpPolicy", env, learning_starts=100, batch_size=32, seed=0, device="cpu")
+    model.learn(total_timesteps=300, callback=seen)
+    env.close()
+    got = np.array(seen.pairs)
+    assert len(got) == 300 and model.num_timesteps == 300 and model.replay_buffer.size() == 300
+    np.testing.assert_allclose(got[:, 0], got[:, 1], rtol=1e-6, atol=1e-6)  # SB3 trains on the learned reward...
+    assert np.abs(got[:, 0] - got[:, 2]).max() > 0.1  # ...not on highway-env's own
+    np.testing.assert_allclose(model.replay_buffer.rewards[:300, 0], got[:, 0], rtol=1e-6, atol=1e-5)
+
+
+def test_cioc_sb3_script_runs_end_to_end_on_a_short_config(tmp_path, capsys):
+    import importlib.util
+    import json
+    import pathlib
+
+    spec = importlib.util.spec_from_file_location("cioc_sb3", pathlib.Path(__file__).parents[1] / "scripts" / "cioc_sb3.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "rows.json"
+    rows = script.main(["--style", "tailgating", "--steps", "40", "--demos", "1", "--eval-seeds", "100", "--seed", "3",
+                        "--env-config", json.dumps({"duration": 6, "vehicles_count": 8}), "--json", str(out)])
+    (row,) = rows
+    assert row["style"] == "tailgating" and row["steps"] == 40 and set(row["distances"]) == {"aggressive", "evasive", "tailgating"}
+    assert row["nearest"] == min(row["distances"], key=row["distances"].get)
+    assert json.loads(out.read_text())[0]["nearest"] == row["nearest"]
+    assert "| tailgating |" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        script.main(["--steps", "0"])

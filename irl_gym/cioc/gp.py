@@ -15,8 +15,19 @@ with the authors' sparsity-favouring prior on the inverse length-scales and an i
 ``(a, b)`` prior on ``β``. The latter is our addition: without it the objective is unbounded as
 ``y → 0, β → 0`` (``−½ log|K| → ∞``), and fits from a weak linear start fall into that.
 
-The fit starts from the linear CIOC solution on ``[φ_gp, φ_lin]``: ``y`` at the inducing points is
-that linear reward, ``w`` its linear-part weights. The reward is nonlinear in ``(λ, β)``, so every evaluation
+The same unboundedness has a second direction: ``λ → 0`` (infinite length-scales) makes ``K``
+rank one (``β 11ᵀ`` up to the jitter), so ``−½ log|K|`` grows without bound while a constant ``y``
+keeps ``yᵀK⁻¹y`` small — the fit then "learns" a flat GP (seen on highway: λ ≈ 1e-8 after the fit).
+``length_scale_prior=s`` adds a log-normal prior ``−Σ_k (log λ_k − log λ⁰_k)² / 2s²`` around the
+data scale ``λ⁰_k = 1 / var(F_k)``, which bounds that direction (the log-determinant gain is linear
+in ``log λ``, the prior quadratic).
+
+The fit starts from a linear CIOC solution, in one of two ways (:meth:`GPCIOC.initial_params`):
+on ``[φ_gp, φ_lin]``, ``y`` at the inducing points is that linear reward and ``w`` its linear-part
+weights; or, when ``φ_lin`` already holds every feature the GP sees (a linear mean, as in Rasmussen
+& Williams §2.7), a linear solution on ``φ_lin`` alone is taken as it is and ``y = 0``: the GP is a
+residual that starts at exactly the linear optimum (where ``H`` is negative definite) instead of an
+interpolant of it (whose wiggles need not be concave). The reward is nonlinear in ``(λ, β)``, so every evaluation
 rebuilds the stage model (the dynamics derivatives are cached) and differentiates through the
 structured solver with autograd.
 """
@@ -113,6 +124,8 @@ class GPCIOC:
         jitter: added to ``K``'s diagonal, relative to ``β``.
         beta_prior: inverse-gamma ``(a, b)`` on the kernel scale ``β`` (reward units squared; the
             reward's scale is absolute, set by the demos' noise). Its mode ``b/(a+1)``.
+        length_scale_prior: std ``s > 0`` of a log-normal prior on each ``λ_k`` around the data
+            scale ``1 / var(F_k)`` (module docstring), or None (the authors' prior only).
     """
 
     def __init__(
@@ -129,7 +142,11 @@ class GPCIOC:
         seed: int = 0,
         jitter: float = 1e-8,
         beta_prior: tuple[float, float] = (1.0, 1.0),
+        length_scale_prior: float | None = None,
     ) -> None:
+        if length_scale_prior is not None and not length_scale_prior > 0:
+            raise ValueError(f"length_scale_prior must be a log-std > 0 or None, got {length_scale_prior}")
+        self.length_scale_prior = None if length_scale_prior is None else float(length_scale_prior)
         if num_inducing < 2:
             raise ValueError(f"num_inducing must be >= 2, got {num_inducing}")
         if sigma < 0:
@@ -152,6 +169,7 @@ class GPCIOC:
         points = torch.cat([grp.gp[0].reshape(-1, grp.gp[0].shape[-1]) for grp in self.groups])
         self.gp_dim = points.shape[1]
         self.inducing = farthest_points(points, num_inducing, torch.Generator().manual_seed(seed))
+        self.log_lambda0 = -torch.log(self.inducing.var(0).clamp(min=1e-6))
         self.num_linear = 0 if lin_feats is None else self.groups[0].linear[0].shape[-1]
         self._stacked = [_concat_features(gp_feats[i], None if lin_feats is None else lin_feats[i]) for i in range(len(self.demos))]
         self.gp_feature_names = tuple(gp_feature_names or [f"f{k}" for k in range(self.gp_dim)])
@@ -181,7 +199,10 @@ class GPCIOC:
         M = y.shape[0]
         prior = -0.5 * (y * alpha).sum() - torch.log(torch.diagonal(L)).sum() - 0.5 * M * math.log(2 * math.pi)
         a, b = self.beta_prior
-        return prior - torch.log1p(torch.exp(log_lambda)).sum() - (a + 1.0) * log_beta - b * torch.exp(-log_beta)
+        prior = prior - torch.log1p(torch.exp(log_lambda)).sum() - (a + 1.0) * log_beta - b * torch.exp(-log_beta)
+        if self.length_scale_prior is not None:
+            prior = prior - 0.5 * (((log_lambda - self.log_lambda0) / self.length_scale_prior) ** 2).sum()
+        return prior
 
     def loglik(self, params: Tensor, rho: float | Tensor = 0.0) -> Tensor:
         """Per-demo Laplace log-likelihood ``(N,)`` of the GP reward; ``-inf`` where undefined."""
@@ -219,16 +240,29 @@ class GPCIOC:
         return float(value.detach()), gp.numpy(), float(gr)
 
     def initial_params(self, linear: CIOCResult | None = None) -> np.ndarray:
-        """Start from a linear CIOC fit on ``[φ_gp, φ_lin]`` (fitted here when ``linear`` is None)."""
+        """Start from a linear CIOC fit (fitted here on ``[φ_gp, φ_lin]`` when ``linear`` is None).
+
+        ``linear`` over ``[φ_gp, φ_lin]`` (``d + K`` weights): ``y`` = its GP-feature part at the
+        inducing points (centred), ``w`` its ``φ_lin`` part. ``linear`` over ``φ_lin`` only (``K``
+        weights; ``φ_lin`` is then the GP's linear mean): ``w`` = its weights and ``y = 0``, i.e.
+        exactly that linear reward. Either way ``λ`` starts at the data scale ``1 / var(F)``.
+        """
         if linear is None:
             linear = LinearCIOC(self.dynamics, self._stacked, self.demos).fit()
+        log_lambda = self.log_lambda0.clone()
+        a, b = self.beta_prior
+        if self.num_linear > 0 and linear.weights.shape == (self.num_linear,):
+            y = torch.zeros(self.inducing.shape[0], dtype=torch.float64)
+            log_beta = torch.tensor([math.log(b / (a + 1.0))], dtype=torch.float64)
+            return torch.cat([y, log_lambda, log_beta, torch.as_tensor(linear.weights, dtype=torch.float64)]).numpy()
         if linear.weights.shape != (self.gp_dim + self.num_linear,):
-            raise ValueError(f"linear init must have {self.gp_dim + self.num_linear} weights ([gp, linear] features), got {linear.weights.shape[0]}")
+            raise ValueError(
+                f"linear init must have {self.gp_dim + self.num_linear} weights ([gp, linear] features) or "
+                f"{self.num_linear} (linear features only, a residual GP), got {linear.weights.shape[0]}"
+            )
         w_gp, w_lin = linear.weights[: self.gp_dim], linear.weights[self.gp_dim :]
         centred = self.inducing - self.inducing.mean(0)
         y = centred @ w_gp
-        log_lambda = -torch.log(self.inducing.var(0).clamp(min=1e-6))
-        a, b = self.beta_prior
         log_beta = torch.log(y.var().clamp(min=b / (a + 1.0))).reshape(1)
         return torch.cat([y, log_lambda, log_beta, w_lin]).numpy()
 

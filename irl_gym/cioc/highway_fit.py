@@ -89,13 +89,20 @@ def initial_actions(horizon: int, steer: float = 0.03, ramp: int = 5) -> torch.T
 def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50) -> list[np.ndarray]:
     """Ego states ``(T, 4)`` per window maximising the learned reward from the window's start.
 
-    Newton from the three :func:`initial_actions` starts; the local optimum with the highest learned
-    reward is kept. The other cars replay their recording.
+    ``result``: a linear fit (:func:`fit_highway`) or a GP fit
+    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). Newton from the three :func:`initial_actions`
+    starts; the local optimum with the highest learned reward is kept. The other cars replay their
+    recording.
     """
     model = demo_kinematics()
     out = []
     for demo, others in windows:
-        reward = linear_reward(scene_features(others), result.weights)
+        if result.gp is not None:
+            from irl_gym.cioc.highway_gp import gp_window_reward
+
+            reward = gp_window_reward(result, others)
+        else:
+            reward = linear_reward(scene_features(others), result.weights)
         starts = initial_actions(demo.horizon)
         res = optimize_actions(model, reward, demo.x0.expand(len(starts), -1), starts, max_iter=max_iter)
         out.append(res.states[int(torch.argmax(res.reward))].numpy())
@@ -136,8 +143,15 @@ def evaluate_styles(
     horizon: int = 25,
     l2: float = 1e-3,
     max_iter: int = 30,
+    reward: str = "linear",
+    scenes: dict | None = None,
 ) -> dict:
     """Fit each style on ``train_seeds`` scenes, re-optimise it from ``test_seeds`` windows' starts.
+
+    ``reward``: ``"linear"`` (:func:`fit_highway`) or ``"gp"``
+    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). ``scenes``: optional ``{(style, seed):
+    HighwayScene}`` already recorded (e.g. loaded with :func:`~irl_gym.cioc.highway_demos.load_scene`);
+    missing ones are recorded.
 
     Returns ``{"fits": {style: CIOCResult}, "experts": {style: StyleMetrics of the held-out demos},
     "learned": {style: StyleMetrics of the re-optimised trajectories}, "nearest": {style: (name,
@@ -146,10 +160,25 @@ def evaluate_styles(
     from irl_gym.comparison import nearest_expert
     from irl_gym.evaluation import style_metrics
 
+    if reward not in ("linear", "gp"):
+        raise ValueError(f"reward must be 'linear' or 'gp', got {reward!r}")
+    scenes = {} if scenes is None else scenes
+
+    def windows(style, seeds):
+        out = []
+        for seed in seeds:
+            scene = scenes.get((style, int(seed)))
+            out += scene_windows(scene if scene is not None else record_scene(style, int(seed)), horizon)
+        return out
+
+    if reward == "gp":
+        from irl_gym.cioc.highway_gp import fit_highway_gp as fit
+    else:
+        fit = fit_highway
     fits, experts, learned = {}, {}, {}
-    test = {s: style_windows(s, test_seeds, horizon) for s in styles}
+    test = {s: windows(s, test_seeds) for s in styles}
     for s in styles:
-        fits[s] = fit_highway(style_windows(s, train_seeds, horizon), l2=l2)
+        fits[s] = fit(windows(s, train_seeds), l2=l2)
         experts[s] = style_metrics(demo_episodes(test[s]))
     for s in styles:
         learned[s] = style_metrics(style_episodes(reoptimise(fits[s], test[s], max_iter=max_iter), test[s]))

@@ -1,8 +1,18 @@
 """GP-reward CIOC on highway, and the GP reward as an ``irl_gym.rewards`` model (kind ``"cioc_gp"``).
 
-The reward is a GP over the interaction features :data:`GP_FEATURES` plus a linear part over the
-other smooth features (costs that keep ``H`` negative definite), fitted by
-:class:`~irl_gym.cioc.gp.GPCIOC` starting from linear CIOC (see :mod:`irl_gym.cioc.gp`).
+The reward is a linear part over *every* smooth feature (the GP's linear mean) plus a zero-mean GP
+residual over the interaction features :data:`GP_FEATURES`, fitted by
+:class:`~irl_gym.cioc.gp.GPCIOC` from the linear CIOC optimum (``y = 0``; see :mod:`irl_gym.cioc.gp`)
+with a log-normal length-scale prior around the features' data scale.
+
+Why this form (diagnosed on the tailgating demos, 24 windows): the earlier fit put the GP features
+in the GP only and started from the GP *interpolant* of the linear reward. That start was not
+concave (``ℒ = −inf`` at ``ρ = 0`` and ``ρ = 1``; it needed ``ρ₀ = 100``), and on the way back to
+``ρ = 0`` the optimiser flattened the GP: ``λ → 4e-8`` (length-scales 10⁴ × the data range), ``y``
+constant. Flat is both concave and rewarded by the GP prior, whose ``−½ log|K|`` grows without bound
+as ``K`` becomes rank one — most of the objective's "gain" over the linear fit was that term. The
+speed preference (``speed`` was a GP feature) was lost with it. With the linear mean the start is
+the linear optimum itself, and the length-scale prior removes the degenerate direction.
 """
 
 from __future__ import annotations
@@ -19,24 +29,37 @@ from irl_gym.cioc.result import CIOCResult
 from irl_gym.rewards import RewardModel, register_reward_kind
 
 GP_FEATURES: tuple[str, ...] = ("speed", "front_close", "rear_close", "side_close")
-LINEAR_FEATURES: tuple[str, ...] = tuple(n for n in FEATURE_NAMES if n not in GP_FEATURES)
+LINEAR_FEATURES: tuple[str, ...] = FEATURE_NAMES
+"""The linear mean: all smooth features (so ``y = 0`` is exactly the linear CIOC reward)."""
 _GP_COLS = [FEATURE_NAMES.index(n) for n in GP_FEATURES]
-_LIN_COLS = [FEATURE_NAMES.index(n) for n in LINEAR_FEATURES]
 
 
-def _split(others):
+def _columns(names) -> list[int]:
+    return [FEATURE_NAMES.index(n) for n in names]
+
+
+def _split(others, linear_names=LINEAR_FEATURES):
     full = scene_features(others)
-    return (lambda X, U, t: full(X, U, t)[:, _GP_COLS]), (lambda X, U, t: full(X, U, t)[:, _LIN_COLS])
+    cols = _columns(linear_names)
+    return (lambda X, U, t: full(X, U, t)[:, _GP_COLS]), (lambda X, U, t: full(X, U, t)[:, cols])
 
 
 def fit_highway_gp(
-    windows: Sequence, num_inducing: int = 32, seed: int = 0, l2: float = 1e-3, rho0: float = 100.0, **fit_kwargs
+    windows: Sequence,
+    num_inducing: int = 32,
+    seed: int = 0,
+    l2: float = 1e-3,
+    length_scale_prior: float = 1.0,
+    max_iter: int = 300,
+    **fit_kwargs,
 ) -> CIOCResult:
     """GP CIOC on demo windows (from :func:`~irl_gym.cioc.highway_fit.style_windows`).
 
-    Starts from the L2-regularised linear fit (:func:`~irl_gym.cioc.highway_fit.fit_highway`, ``l2``);
-    ``num_inducing`` inducing points are picked from the demos with ``seed``. ``rho0``: the initial
-    regulariser (the GP interpolant of the linear start is not concave enough for small ``rho0``).
+    Starts from the L2-regularised linear fit (:func:`~irl_gym.cioc.highway_fit.fit_highway`, ``l2``)
+    with a zero GP residual; ``num_inducing`` inducing points are picked from the demos with ``seed``;
+    ``length_scale_prior``: log-std of the length-scale prior (:class:`~irl_gym.cioc.gp.GPCIOC`);
+    ``max_iter``: L-BFGS iterations at most. The result's ``extra["linear_loglik"]`` is the linear
+    start's likelihood, ``extra["loglik_sum"]`` the fitted GP's (both without the GP prior).
     """
     from irl_gym.cioc.highway_fit import fit_highway
 
@@ -47,16 +70,21 @@ def fit_highway_gp(
     cioc = GPCIOC(
         demo_kinematics(), [p[0] for p in parts], [d for d, _ in windows], linear_features=[p[1] for p in parts],
         gp_feature_names=GP_FEATURES, linear_feature_names=LINEAR_FEATURES, num_inducing=num_inducing, seed=seed,
+        length_scale_prior=length_scale_prior,
     )
     linear = fit_highway(windows, l2=l2)
-    order = _GP_COLS + _LIN_COLS
-    init = CIOCResult(linear.weights[order], [FEATURE_NAMES[i] for i in order], linear.loglik, linear.converged)
-    return cioc.fit(init, rho0=rho0, **fit_kwargs)
+    result = cioc.fit(linear, max_iter=max_iter, **fit_kwargs)
+    g = result.gp
+    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
+    with torch.no_grad():
+        loglik_sum = float(cioc.loglik(params).sum())
+    extra = {**result.extra, "linear_loglik": float(linear.loglik), "loglik_sum": loglik_sum, "l2": float(l2), "domain": "highway"}
+    return CIOCResult(result.weights, result.feature_names, result.loglik, result.converged, result.rho, result.iterations, result.gp, extra)
 
 
 def gp_window_reward(result: CIOCResult, others):
     """The learned stage reward ``(R, 1)`` of a GP fit along one window's recorded cars (for trajopt)."""
-    gp_f, lin_f = _split(others)
+    gp_f, lin_f = _split(others, result.feature_names)
     return gp_stage_reward(result.gp, gp_f, lin_f, result.weights)
 
 
@@ -66,8 +94,9 @@ class GPHighwayReward(RewardModel):
     kind = "cioc_gp"
 
     def __init__(self, result: CIOCResult, feature_map: dict | None = None, offset: float = 0.0):
-        if result.gp is None or tuple(result.gp.feature_names) != GP_FEATURES or tuple(result.feature_names) != LINEAR_FEATURES:
+        if result.gp is None or tuple(result.gp.feature_names) != GP_FEATURES or not set(result.feature_names) <= set(FEATURE_NAMES):
             raise ValueError("GPHighwayReward needs a CIOCResult of fit_highway_gp")
+        self._lin_cols = _columns(result.feature_names)
         self.result = result
         self.feature_names = FEATURE_NAMES
         self.feature_map = SmoothHighwayFeatures().config() if feature_map is None else feature_map
@@ -82,7 +111,7 @@ class GPHighwayReward(RewardModel):
         g = self.result.gp
         phi = torch.as_tensor(features, dtype=torch.float64)
         k = ard_kernel(phi[:, _GP_COLS], g.inducing, g.log_lambda, torch.tensor(g.log_beta, dtype=torch.float64), g.sigma)
-        return (k @ self._alpha + phi[:, _LIN_COLS] @ self.result.weights).numpy()
+        return (k @ self._alpha + phi[:, self._lin_cols] @ self.result.weights).numpy()
 
     def to_dict(self) -> dict[str, Any]:
         meta = self._meta()

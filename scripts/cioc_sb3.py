@@ -1,0 +1,143 @@
+"""SB3 on a CIOC reward: continuous demos of a style -> linear CIOC reward -> SAC/PPO -> style metrics.
+
+For each ``--style``: record ``--demos`` sub-step scenes of the scripted expert (seeds ``seed..``),
+learn the linear CIOC reward (:func:`irl_gym.cioc.highway_learn.learn_cioc`), train SB3 SAC (or PPO)
+on ``wrappers.LearnedReward`` over highway-fast with ``ContinuousAction``
+(:func:`irl_gym.cioc.highway.make_continuous_env`, the demos' env config otherwise), then drive the
+agent deterministically from held-out seeds and compare its :func:`irl_gym.evaluation.style_metrics`
+with the three experts' (same seeds, their own DiscreteMetaAction env) by
+:func:`irl_gym.comparison.nearest_expert`. Prints one table row per style.
+
+    python scripts/cioc_sb3.py --style tailgating --steps 3000           # one style, a few minutes
+    python scripts/cioc_sb3.py --steps 3000 --json runs/cioc_sb3.json    # all three styles
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import tempfile
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np
+import torch
+
+from irl_gym.cioc.highway_fit import STYLES
+
+
+def expert_metrics(seeds, env_config=None) -> dict:
+    """Style metrics of the three scripted experts from ``seeds`` (their DiscreteMetaAction env)."""
+    from irl_gym.evaluation import rollout_episodes, style_metrics
+    from irl_gym.highway import make_highway_env
+    from irl_gym.highway.experts import StyleExpert
+
+    out = {}
+    for style in STYLES:
+        env = make_highway_env(env_config)
+        out[style] = style_metrics(rollout_episodes(env, StyleExpert(style), seeds))
+        env.close()
+    return out
+
+
+def make_agent(algo: str, env, seed: int):
+    from stable_baselines3 import PPO, SAC
+
+    if algo == "sac":
+        return SAC("MlpPolicy", env, learning_starts=200, batch_size=128, train_freq=1, gradient_steps=1,
+                   gamma=0.9, seed=seed, device="cpu", verbose=0)
+    if algo == "ppo":
+        return PPO("MlpPolicy", env, n_steps=256, batch_size=64, gamma=0.9, seed=seed, device="cpu", verbose=0)
+    raise ValueError(f"--algo must be 'sac' or 'ppo', got {algo!r}")
+
+
+def run_style(style: str, args, experts: dict, work: pathlib.Path) -> dict:
+    """Record, learn, train and evaluate one style; returns the table row."""
+    from irl_gym.cioc.highway import make_continuous_env
+    from irl_gym.cioc.highway_features import SmoothHighwayFeatures
+    from irl_gym.cioc.highway_learn import learn_cioc, record_cioc_demos
+    from irl_gym.comparison import nearest_expert
+    from irl_gym.evaluation import rollout_episodes, style_metrics
+    from irl_gym.rewards import load_reward
+    from wrappers import LearnedReward
+
+    t0 = time.perf_counter()
+    demos = work / style
+    record_cioc_demos(style, range(args.seed, args.seed + args.demos), demos, config=args.env_config)
+    path = learn_cioc(demos, "linear", out=work / f"{style}_reward.npz", style=style)
+    reward = load_reward(path)
+    t_learn = time.perf_counter() - t0
+
+    env = LearnedReward(make_continuous_env(args.env_config), reward, features=SmoothHighwayFeatures())
+    env.reset(seed=args.seed)
+    env.action_space.seed(args.seed)
+    agent = make_agent(args.algo, env, args.seed)
+    t1 = time.perf_counter()
+    agent.learn(total_timesteps=args.steps)
+    t_train = time.perf_counter() - t1
+    env.close()
+
+    eval_env = LearnedReward(make_continuous_env(args.env_config), reward, features=SmoothHighwayFeatures())
+    episodes = rollout_episodes(eval_env, agent, args.eval_seeds)
+    learned_return = float(np.mean([ep.rewards.sum() for ep in episodes]))
+    eval_env.close()
+    metrics = style_metrics(episodes)
+    nearest, dist = nearest_expert(metrics, experts)
+    return {
+        "style": style, "nearest": nearest, "distances": dist, "collision_rate": metrics.mean["collision_rate"],
+        "speed_kph": metrics.mean["speed_kph"], "mean_headway_s": metrics.mean["mean_headway_s"],
+        "lane_changes_per_min": metrics.mean["lane_changes_per_min"],
+        "expert": {k: experts[style].mean[k] for k in ("collision_rate", "speed_kph", "mean_headway_s", "lane_changes_per_min")},
+        "learned_return": learned_return, "learn_s": t_learn, "train_s": t_train, "steps": args.steps, "algo": args.algo,
+    }
+
+
+def print_table(rows: list[dict]) -> None:
+    head = ("style", "nearest", *(f"d({s})" for s in STYLES), "collisions", "speed km/h (expert)", "headway s (expert)",
+            "lane ch./min (expert)", "train s")
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for r in rows:
+        e = r["expert"]
+        cells = (r["style"], r["nearest"], *(f"{r['distances'][s]:.2f}" for s in STYLES), f"{r['collision_rate']:.2f} ({e['collision_rate']:.2f})",
+                 f"{r['speed_kph']:.1f} ({e['speed_kph']:.1f})", f"{r['mean_headway_s']:.2f} ({e['mean_headway_s']:.2f})",
+                 f"{r['lane_changes_per_min']:.1f} ({e['lane_changes_per_min']:.1f})", f"{r['train_s']:.0f}")
+        print("| " + " | ".join(cells) + " |")
+
+
+def main(argv=None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--style", choices=STYLES, action="append", help="style(s) to run (repeatable; default: all three)")
+    p.add_argument("--algo", choices=("sac", "ppo"), default="sac")
+    p.add_argument("--steps", type=int, default=3000, help="SB3 training steps (policy steps, 1 s each)")
+    p.add_argument("--demos", type=int, default=4, help="expert scenes recorded per style (seeds seed..seed+demos-1)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the demos, the agent and its env")
+    p.add_argument("--eval-seeds", type=int, nargs="+", default=[100, 101, 102, 103, 104, 105], help="held-out evaluation seeds")
+    p.add_argument("--env-config", type=json.loads, default=None, help="highway-env overrides (JSON), demos and agent alike")
+    p.add_argument("--json", type=pathlib.Path, default=None, help="also write the rows here (JSON)")
+    args = p.parse_args(argv)
+    if args.steps < 1 or args.demos < 1:
+        p.error(f"--steps and --demos must be >= 1, got {args.steps} and {args.demos}")
+    if args.env_config is not None and not isinstance(args.env_config, dict):
+        p.error(f"--env-config must be a JSON object, got {args.env_config!r}")
+    torch.set_num_threads(1)
+    experts = expert_metrics(args.eval_seeds, args.env_config)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for style in args.style or STYLES:
+            rows.append(run_style(style, args, experts, pathlib.Path(tmp)))
+            print(f"{style}: done ({rows[-1]['learn_s']:.0f} s demos+CIOC, {rows[-1]['train_s']:.0f} s {args.algo} x {args.steps} steps)", flush=True)
+    print_table(rows)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, args.json)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
