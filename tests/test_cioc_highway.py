@@ -153,6 +153,21 @@ def test_reoptimised_learned_rewards_reproduce_each_style_from_held_out_starts()
     assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
 
 
+@pytest.mark.slow
+def test_reoptimised_gp_rewards_reproduce_evasive_and_tailgating_from_held_out_starts():
+    """The GP reward under the same protocol (about 4 min on one thread): 2/3 styles.
+
+    Aggressive is not reproduced (its re-optimisation comes out nearest to tailgating): the GP's
+    training-likelihood gain over the linear fit does not carry to held-out windows (README,
+    "Continuous IOC"). This pins what works and that the GP fits beat the linear start in training.
+    """
+    from irl_gym.cioc.highway_fit import evaluate_styles
+
+    out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11), reward="gp")
+    assert out["nearest"]["evasive"][0] == "evasive" and out["nearest"]["tailgating"][0] == "tailgating"
+    assert all(f.extra["loglik_sum"] >= f.extra["linear_loglik"] for f in out["fits"].values())
+
+
 def test_learn_cioc_writes_a_reward_that_sb3_trains_on(tmp_path):
     from stable_baselines3 import SAC
 
@@ -250,3 +265,12 @@ def test_cioc_sb3_script_runs_end_to_end_on_a_short_config(tmp_path, capsys):
     assert "| tailgating |" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         script.main(["--steps", "0"])
+
+
+def test_learn_cioc_names_a_minari_dataset_as_the_wrong_input(tmp_path):
+    from irl_gym.cioc.highway_learn import learn_cioc
+    from irl_gym.highway.recording import record_style
+
+    out = record_style("tailgating", 1, 0, tmp_path / "minari", env_config={"duration": 3}, progress=False)
+    with pytest.raises(ValueError, match="Minari dataset .*irl-gym record --continuous"):
+        learn_cioc(out, "linear")

@@ -155,7 +155,8 @@ def evaluate_styles(
 
     Returns ``{"fits": {style: CIOCResult}, "experts": {style: StyleMetrics of the held-out demos},
     "learned": {style: StyleMetrics of the re-optimised trajectories}, "nearest": {style: (name,
-    {expert: distance})}}`` (:func:`irl_gym.comparison.nearest_expert`, default style keys).
+    {expert: distance})}}`` (:func:`irl_gym.comparison.nearest_expert`, default style keys); the
+    experts are all three styles whichever ``styles`` are fitted.
     """
     from irl_gym.comparison import nearest_expert
     from irl_gym.evaluation import style_metrics
@@ -176,10 +177,11 @@ def evaluate_styles(
     else:
         fit = fit_highway
     fits, experts, learned = {}, {}, {}
-    test = {s: windows(s, test_seeds) for s in styles}
+    # The experts compared against are always all three styles (and any other fitted one).
+    test = {s: windows(s, test_seeds) for s in dict.fromkeys([*STYLES, *styles])}
+    experts = {s: style_metrics(demo_episodes(w)) for s, w in test.items()}
     for s in styles:
         fits[s] = fit(windows(s, train_seeds), l2=l2)
-        experts[s] = style_metrics(demo_episodes(test[s]))
     for s in styles:
         learned[s] = style_metrics(style_episodes(reoptimise(fits[s], test[s], max_iter=max_iter), test[s]))
     return {"fits": fits, "experts": experts, "learned": learned, "nearest": {s: nearest_expert(learned[s], experts) for s in styles}}

@@ -45,7 +45,7 @@ def learn_cioc(
     :class:`~irl_gym.cioc.result.CIOCResult`.
 
     Raises:
-        ValueError: unknown ``reward_kind``, or no scenes.
+        ValueError: unknown ``reward_kind``, no scenes, or ``demos_dir`` is a Minari dataset (named as such).
     """
     if reward_kind not in ("linear", "gp"):
         raise ValueError(f"reward_kind must be 'linear' or 'gp', got {reward_kind!r}")
@@ -59,6 +59,13 @@ def learn_cioc(
         if style is None or scene.style == style:
             scenes.append(scene)
     if not scenes:
+        root = pathlib.Path(demos_dir)
+        if (root / "data" / "metadata.json").exists() or (root / "metadata.json").exists():
+            raise ValueError(
+                f"{demos_dir} is a Minari dataset (irl-gym record): CIOC needs sub-step (acceleration, steering) scenes "
+                "with the other cars' trajectories, which those 1 Hz meta-action datasets do not hold; record them with "
+                "`irl-gym record --continuous` (record_cioc_demos)"
+            )
         which = "" if style is None else f" of style {style!r}"
         raise ValueError(f"no CIOC highway scenes{which} (*.npz from record_cioc_demos) in {demos_dir}")
     windows = [w for s in scenes for w in scene_windows(s, horizon)]

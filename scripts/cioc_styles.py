@@ -1,0 +1,70 @@
+"""Nearest-style table of re-optimised highway CIOC rewards (linear and/or GP), on held-out starts.
+
+For each reward kind and style: fit on the ``--train-seeds`` scenes of the style's expert, re-optimise
+the learned reward (trajectory optimisation under the demo model, other cars replaying their
+recording) from the starts of the ``--test-seeds`` windows, and compare its style metrics with the
+experts' own held-out windows (:func:`irl_gym.cioc.highway_fit.evaluate_styles`; the protocol of the
+slow test ``tests/test_cioc_highway.py``). Prints one markdown row per (reward, style).
+
+    python scripts/cioc_styles.py                      # linear and GP, seeds 0-3 / 10-11, ~7 min on one core
+    python scripts/cioc_styles.py --reward gp --json runs/cioc_styles.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import torch
+
+from irl_gym.cioc.highway_fit import STYLES, evaluate_styles
+
+
+def main(argv=None) -> list[dict]:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--reward", choices=("linear", "gp"), nargs="+", default=["linear", "gp"])
+    p.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    p.add_argument("--test-seeds", type=int, nargs="+", default=[10, 11])
+    p.add_argument("--json", type=pathlib.Path, default=None, help="also write the rows here (JSON)")
+    args = p.parse_args(argv)
+    if set(args.train_seeds) & set(args.test_seeds):
+        p.error(f"train and test seeds overlap: {sorted(set(args.train_seeds) & set(args.test_seeds))}")
+    torch.set_num_threads(1)
+    from irl_gym.cioc.highway_demos import record_scene
+
+    scenes = {(s, k): record_scene(s, k) for s in STYLES for k in [*args.train_seeds, *args.test_seeds]}
+    rows = []
+    for kind in args.reward:
+        t = time.perf_counter()
+        out = evaluate_styles(args.train_seeds, args.test_seeds, reward=kind, scenes=scenes)
+        seconds = time.perf_counter() - t
+        for style in STYLES:
+            nearest, dist = out["nearest"][style]
+            fit = out["fits"][style]
+            rows.append({"reward": kind, "style": style, "nearest": nearest, "distances": dist,
+                         "collision_rate": out["learned"][style].mean["collision_rate"],
+                         "loglik_sum": fit.extra.get("loglik_sum", fit.loglik), "linear_loglik": fit.extra.get("linear_loglik"),
+                         "seconds": seconds})
+    print("| reward | style | nearest | " + " | ".join(f"d({s})" for s in STYLES) + " | collisions |")
+    print("|---|---|---|" + "---:|" * (len(STYLES) + 1))
+    for r in rows:
+        d = " | ".join(f"**{r['distances'][s]:.3f}**" if s == r["style"] else f"{r['distances'][s]:.3f}" for s in STYLES)
+        print(f"| {r['reward']} | {r['style']} | {r['nearest']} | {d} | {r['collision_rate']:.2f} |")
+    for kind in args.reward:
+        hits = sum(r["nearest"] == r["style"] for r in rows if r["reward"] == kind)
+        print(f"{kind}: {hits}/{len(STYLES)} styles reproduced")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_name(args.json.name + ".tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, args.json)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
