@@ -22,7 +22,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch
 
-from irl_gym.cioc.highway_fit import STYLES, evaluate_styles
+from irl_gym.cioc.highway_demos import scene_windows
+from irl_gym.cioc.highway_fit import STYLES, evaluate_styles, window_loglik
 
 
 def main(argv=None) -> list[dict]:
@@ -46,15 +47,19 @@ def main(argv=None) -> list[dict]:
         for style in STYLES:
             nearest, dist = out["nearest"][style]
             fit = out["fits"][style]
+            held = window_loglik(fit, [w for k in args.test_seeds for w in scene_windows(scenes[(style, k)], 25)])
+            finite = torch.isfinite(held)
             rows.append({"reward": kind, "style": style, "nearest": nearest, "distances": dist,
                          "collision_rate": out["learned"][style].mean["collision_rate"],
                          "loglik_sum": fit.extra.get("loglik_sum", fit.loglik), "linear_loglik": fit.extra.get("linear_loglik"),
+                         "held_out_loglik": float(held[finite].mean()) if bool(finite.any()) else float("-inf"), "held_out_undefined": int((~finite).sum()), "held_out_windows": len(held),
                          "seconds": seconds})
-    print("| reward | style | nearest | " + " | ".join(f"d({s})" for s in STYLES) + " | collisions |")
-    print("|---|---|---|" + "---:|" * (len(STYLES) + 1))
+    print("| reward | style | nearest | " + " | ".join(f"d({s})" for s in STYLES) + " | collisions | held-out ℒ per window (finite ones) | held-out ℒ = −∞ |")
+    print("|---|---|---|" + "---:|" * (len(STYLES) + 3))
     for r in rows:
         d = " | ".join(f"**{r['distances'][s]:.3f}**" if s == r["style"] else f"{r['distances'][s]:.3f}" for s in STYLES)
-        print(f"| {r['reward']} | {r['style']} | {r['nearest']} | {d} | {r['collision_rate']:.2f} |")
+        print(f"| {r['reward']} | {r['style']} | {r['nearest']} | {d} | {r['collision_rate']:.2f} | {r['held_out_loglik']:.1f} | "
+              f"{r['held_out_undefined']}/{r['held_out_windows']} |")
     for kind in args.reward:
         hits = sum(r["nearest"] == r["style"] for r in rows if r["reward"] == kind)
         print(f"{kind}: {hits}/{len(STYLES)} styles reproduced")

@@ -274,3 +274,14 @@ def test_learn_cioc_names_a_minari_dataset_as_the_wrong_input(tmp_path):
     out = record_style("tailgating", 1, 0, tmp_path / "minari", env_config={"duration": 3}, progress=False)
     with pytest.raises(ValueError, match="Minari dataset .*irl-gym record --continuous"):
         learn_cioc(out, "linear")
+
+
+def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
+    from irl_gym.cioc.highway_fit import fit_highway, style_windows, window_loglik
+    from irl_gym.cioc.highway_gp import fit_highway_gp
+
+    windows = style_windows("tailgating", [0], horizon=25)[:3]
+    lin = fit_highway(windows, l2=0.0)
+    assert float(window_loglik(lin, windows).sum()) == pytest.approx(lin.loglik, rel=1e-9)
+    gp = fit_highway_gp(windows, num_inducing=8, max_iter=20)
+    assert float(window_loglik(gp, windows).sum()) == pytest.approx(gp.extra["loglik_sum"], rel=1e-9)

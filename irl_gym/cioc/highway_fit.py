@@ -109,6 +109,27 @@ def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50
     return out
 
 
+def window_loglik(result: CIOCResult, windows: Sequence[Window]) -> torch.Tensor:
+    """Per-window Laplace log-likelihood ``(N,)`` of a fit (linear or GP; no prior terms) on ``windows``,
+    e.g. held-out ones; ``-inf`` where the learned reward is not concave enough at the demo (``−H`` not
+    positive definite)."""
+    windows = list(windows)
+    demos = [d for d, _ in windows]
+    if result.gp is None:
+        cioc = LinearCIOC(demo_kinematics(), [scene_features(o) for _, o in windows], demos, feature_names=FEATURE_NAMES)
+        return cioc.loglik(result.weights)
+    from irl_gym.cioc.gp import GPCIOC
+    from irl_gym.cioc.highway_gp import _split
+
+    parts = [_split(o, result.feature_names) for _, o in windows]
+    cioc = GPCIOC(demo_kinematics(), [p[0] for p in parts], demos, linear_features=[p[1] for p in parts], num_inducing=2)
+    g = result.gp
+    cioc.inducing = g.inducing
+    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
+    with torch.no_grad():
+        return cioc.loglik(params)
+
+
 def style_episodes(states: Sequence[np.ndarray], windows: Sequence[Window], dt: float = 0.2) -> list:
     """Episodes (for ``style_metrics``) of ego ``states`` among each window's recorded cars."""
     return [trajectory_episode(s, o, dt) for s, (_, o) in zip(states, windows)]
@@ -188,4 +209,4 @@ def evaluate_styles(
 
 
 __all__ = [
-    "evaluate_styles","HighwayScene", "demo_episodes", "fit_highway", "reoptimise", "style_episodes", "style_windows", "to_linear_reward"]
+    "evaluate_styles", "HighwayScene", "window_loglik", "demo_episodes", "fit_highway", "reoptimise", "style_episodes", "style_windows", "to_linear_reward"]
