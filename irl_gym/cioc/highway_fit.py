@@ -89,17 +89,45 @@ def initial_actions(horizon: int, steer: float = 0.03, ramp: int = 5) -> torch.T
 def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50) -> list[np.ndarray]:
     """Ego states ``(T, 4)`` per window maximising the learned reward from the window's start.
 
-    Newton from the three :func:`initial_actions` starts; the local optimum with the highest learned
-    reward is kept. The other cars replay their recording.
+    ``result``: a linear fit (:func:`fit_highway`) or a GP fit
+    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). Newton from the three :func:`initial_actions`
+    starts; the local optimum with the highest learned reward is kept. The other cars replay their
+    recording.
     """
     model = demo_kinematics()
     out = []
     for demo, others in windows:
-        reward = linear_reward(scene_features(others), result.weights)
+        if result.gp is not None:
+            from irl_gym.cioc.highway_gp import gp_window_reward
+
+            reward = gp_window_reward(result, others)
+        else:
+            reward = linear_reward(scene_features(others), result.weights)
         starts = initial_actions(demo.horizon)
         res = optimize_actions(model, reward, demo.x0.expand(len(starts), -1), starts, max_iter=max_iter)
         out.append(res.states[int(torch.argmax(res.reward))].numpy())
     return out
+
+
+def window_loglik(result: CIOCResult, windows: Sequence[Window]) -> torch.Tensor:
+    """Per-window Laplace log-likelihood ``(N,)`` of a fit (linear or GP; no prior terms) on ``windows``,
+    e.g. held-out ones; ``-inf`` where the learned reward is not concave enough at the demo (``−H`` not
+    positive definite)."""
+    windows = list(windows)
+    demos = [d for d, _ in windows]
+    if result.gp is None:
+        cioc = LinearCIOC(demo_kinematics(), [scene_features(o) for _, o in windows], demos, feature_names=FEATURE_NAMES)
+        return cioc.loglik(result.weights)
+    from irl_gym.cioc.gp import GPCIOC
+    from irl_gym.cioc.highway_gp import _split
+
+    parts = [_split(o, result.feature_names) for _, o in windows]
+    cioc = GPCIOC(demo_kinematics(), [p[0] for p in parts], demos, linear_features=[p[1] for p in parts], num_inducing=2)
+    g = result.gp
+    cioc.inducing = g.inducing
+    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
+    with torch.no_grad():
+        return cioc.loglik(params)
 
 
 def style_episodes(states: Sequence[np.ndarray], windows: Sequence[Window], dt: float = 0.2) -> list:
@@ -136,25 +164,49 @@ def evaluate_styles(
     horizon: int = 25,
     l2: float = 1e-3,
     max_iter: int = 30,
+    reward: str = "linear",
+    scenes: dict | None = None,
 ) -> dict:
     """Fit each style on ``train_seeds`` scenes, re-optimise it from ``test_seeds`` windows' starts.
 
+    ``reward``: ``"linear"`` (:func:`fit_highway`) or ``"gp"``
+    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). ``scenes``: optional ``{(style, seed):
+    HighwayScene}`` already recorded (e.g. loaded with :func:`~irl_gym.cioc.highway_demos.load_scene`);
+    missing ones are recorded.
+
     Returns ``{"fits": {style: CIOCResult}, "experts": {style: StyleMetrics of the held-out demos},
     "learned": {style: StyleMetrics of the re-optimised trajectories}, "nearest": {style: (name,
-    {expert: distance})}}`` (:func:`irl_gym.comparison.nearest_expert`, default style keys).
+    {expert: distance})}}`` (:func:`irl_gym.comparison.nearest_expert`, default style keys); the
+    experts are all three styles whichever ``styles`` are fitted.
     """
     from irl_gym.comparison import nearest_expert
     from irl_gym.evaluation import style_metrics
 
+    if reward not in ("linear", "gp"):
+        raise ValueError(f"reward must be 'linear' or 'gp', got {reward!r}")
+    scenes = {} if scenes is None else scenes
+
+    def windows(style, seeds):
+        out = []
+        for seed in seeds:
+            scene = scenes.get((style, int(seed)))
+            out += scene_windows(scene if scene is not None else record_scene(style, int(seed)), horizon)
+        return out
+
+    if reward == "gp":
+        from irl_gym.cioc.highway_gp import fit_highway_gp as fit
+    else:
+        fit = fit_highway
     fits, experts, learned = {}, {}, {}
-    test = {s: style_windows(s, test_seeds, horizon) for s in styles}
+    # The experts compared against are always all three styles (and any other fitted one).
+    test = {s: windows(s, test_seeds) for s in dict.fromkeys([*STYLES, *styles])}
+    experts = {s: style_metrics(demo_episodes(w)) for s, w in test.items()}
     for s in styles:
-        fits[s] = fit_highway(style_windows(s, train_seeds, horizon), l2=l2)
-        experts[s] = style_metrics(demo_episodes(test[s]))
+        fits[s] = fit(windows(s, train_seeds), l2=l2)
     for s in styles:
         learned[s] = style_metrics(style_episodes(reoptimise(fits[s], test[s], max_iter=max_iter), test[s]))
     return {"fits": fits, "experts": experts, "learned": learned, "nearest": {s: nearest_expert(learned[s], experts) for s in styles}}
 
 
 __all__ = [
-    "evaluate_styles","HighwayScene", "demo_episodes", "fit_highway", "reoptimise", "style_episodes", "style_windows", "to_linear_reward"]
+    "evaluate_styles", "HighwayScene", "window_loglik", "demo_episodes", "fit_highway", "reoptimise", "style_episodes", "style_windows", "to_linear_reward"]
