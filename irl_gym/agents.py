@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from irl_gym._io import write_json_atomic
+
 AGENT_FILE = "agent.json"
 
 #: highway-env's DQN reference (scripts/sb3_highway_dqn.py): net [256, 256], gamma 0.8, 2e4 steps.
@@ -39,9 +41,7 @@ NET_ARCH = [256, 256]
 
 
 def _write_json(path: pathlib.Path, data: dict) -> None:
-    tmp = path.with_name("." + path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    write_json_atomic(path, data)
 
 
 def read_agent(agent: str | os.PathLike) -> dict:

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from irl_gym.cioc.highway_fit import STYLES
+from irl_gym._io import write_json_atomic
 
 
 def expert_metrics(seeds, env_config=None) -> dict:
@@ -149,10 +150,7 @@ def main(argv=None) -> list[dict]:
             print(f"{style}: done ({rows[-1]['learn_s']:.0f} s demos+CIOC, {rows[-1]['train_s']:.0f} s {args.algo} x {args.steps} steps)", flush=True)
     print_table(rows)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, args.json)
+        write_json_atomic(args.json, rows, indent=1)
     return rows
 
 

@@ -13,7 +13,6 @@ slow test ``tests/test_cioc_highway.py``). Prints one markdown row per (reward, 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
 import time
@@ -24,6 +23,7 @@ import torch
 
 from irl_gym.cioc.highway_demos import scene_windows
 from irl_gym.cioc.highway_fit import STYLES, evaluate_styles, window_loglik
+from irl_gym._io import write_json_atomic
 
 
 def main(argv=None) -> list[dict]:
@@ -64,10 +64,7 @@ def main(argv=None) -> list[dict]:
         hits = sum(r["nearest"] == r["style"] for r in rows if r["reward"] == kind)
         print(f"{kind}: {hits}/{len(STYLES)} styles reproduced")
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(rows, indent=1))
-        os.replace(tmp, args.json)
+        write_json_atomic(args.json, rows, indent=1)
     return rows
 
 

@@ -20,7 +20,6 @@ import json
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
-from typing import Any
 
 import numpy as np
 
