@@ -14,6 +14,13 @@ crash scene with the ego braked to a stop, :meth:`irl_gym.features.highway.Highw
 That is the same accounting the IRL learners use (a crashed candidate trajectory is padded with the
 absorbing features to the horizon), and it makes any constant reward offset irrelevant to the choice
 between crashing and driving on.
+
+Rewards learned with crashes *infeasible* (``irl_gym.trajectory.learn``, ``crash="infeasible"``, the default:
+the demonstrators never crash, so crashing trajectories are outside the model's support and the reward
+says nothing about them) carry a ``crash_reward``, a per-step value below every step of the crash-free
+support (:func:`irl_gym.trajectory.learn.crash_reward_of`). ``terminal="auto"`` (the default) then uses
+``terminal="infeasible"``: the crash step and the absorbing state after it are all worth ``crash_reward``,
+so crashing is worse than any way of driving on the learner saw, whatever the reward's sign or offset.
 """
 
 from __future__ import annotations
@@ -105,6 +112,17 @@ def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horiz
     return make
 
 
+def resolve_terminal(terminal: str, reward) -> str:
+    """``terminal`` with ``"auto"`` resolved for ``reward`` (see :class:`TrainConfig`)."""
+    from wrappers.learned_reward import TERMINAL_MODES
+
+    if terminal == "auto":
+        return "infeasible" if getattr(reward, "crash_reward", None) is not None else "absorbing"
+    if terminal not in TERMINAL_MODES:
+        raise ValueError(f"terminal must be 'auto' or one of {TERMINAL_MODES}, got {terminal!r}")
+    return terminal
+
+
 @dataclass
 class TrainConfig:
     """Options of :func:`train_agent`.
@@ -115,7 +133,9 @@ class TrainConfig:
         n_envs: parallel envs (``SubprocVecEnv`` when > 1).
         env_config: highway-env overrides (default: the reward's demos' config is not known here; pass it).
         seed: seeds SB3 and the envs.
-        terminal: ``"absorbing"`` (see the module docstring) or ``"plain"`` (the terminal step's own reward).
+        terminal: ``"auto"`` (default: ``"infeasible"`` for a reward that carries a ``crash_reward``, i.e. one
+            learned with crashes infeasible, else ``"absorbing"``), ``"infeasible"``, ``"absorbing"`` (see the
+            module docstring) or ``"plain"`` (the terminal step's own reward).
         eval_every: steps between style evaluations (0: none); ``eval_seeds`` are the held-out seeds.
         checkpoint_every: steps between checkpoints (0: none).
     """
@@ -125,7 +145,7 @@ class TrainConfig:
     n_envs: int = 1
     env_config: dict | None = None
     seed: int = 0
-    terminal: str = "absorbing"
+    terminal: str = "auto"
     eval_every: int = 5_000
     eval_seeds: tuple[int, ...] = (200, 201, 202)
     checkpoint_every: int = 10_000
@@ -153,11 +173,12 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     if cfg.steps < 1 or cfg.n_envs < 1:
         raise ValueError(f"steps and n_envs must be ≥ 1, got {cfg.steps}, {cfg.n_envs}")
     reward = load_reward(reward_file)
+    terminal = resolve_terminal(cfg.terminal, reward)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     hyper = dict(DQN_DEFAULTS if cfg.algo == "dqn" else PPO_DEFAULTS)
     H = horizon_of(cfg.env_config)
-    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, cfg.terminal, cfg.seed + i) for i in range(cfg.n_envs)]
+    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
@@ -180,7 +201,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         shutil.copyfile(reward_file, out / "reward.npz")
     _write_json(out / AGENT_FILE, {
         "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
-        "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed, "terminal": cfg.terminal, "hyperparameters": hyper,
+        "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed, "terminal": terminal, "hyperparameters": hyper,
         "net_arch": list(cfg.net_arch),
     })
     return out

@@ -127,6 +127,8 @@ def learn(
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
     seed: int = typer.Option(0, help="Seed of the proposal library."),
+    features: str = typer.Option("recorded", help="Feature map to learn over: recorded (the demos' own) or a registered kind, e.g. highway_style (highway features plus speed and headway bumps; the demos are replayed with it)."),
+    crash: str = typer.Option("infeasible", help="Crashes: infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the stopped crash state)."),
 ):
     """Learn a reward from demonstrations (trajectory-level MaxEnt or MMP over candidate sets, or CIOC on
     continuous scenes recorded with `irl-gym record --continuous`)."""
@@ -146,8 +148,19 @@ def learn(
 
     d = demos.load(demos_dir)
     cache = None if no_cache else str(cache_dir or default_cache_dir())
-    cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
-                      cache_dir=cache, seed=seed, reward=reward.value)
+    try:
+        cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
+                          cache_dir=cache, seed=seed, reward=reward.value, crash=crash,
+                          features=None if features == "recorded" else {"kind": features})
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    if cfg.features is not None:
+        from irl_gym.features import make_feature_map
+
+        try:
+            make_feature_map(cfg.features)
+        except ValueError as e:
+            raise typer.BadParameter(str(e), param_hint="--features") from None
     model, report = learn_reward(d, cfg, progress=True)
     path = model.save(out)
     report_path = path.with_suffix(".json")
@@ -185,7 +198,7 @@ def train(
     n_envs: int = typer.Option(1, min=1, help="Parallel subprocess envs."),
     env_config: Optional[str] = typer.Option(None, help="highway-env config overrides: JSON object or JSON file (default: the reward's demos' config if recorded beside it)."),
     seed: int = typer.Option(0, help="Seed of SB3 and the envs."),
-    terminal: str = typer.Option("absorbing", help="Crash valuation: absorbing (crash state persists to the horizon) or plain."),
+    terminal: str = typer.Option("auto", help="Crash valuation: auto (infeasible for rewards learned with crashes infeasible, else absorbing), infeasible (crash worth the reward's crash_reward to the horizon), absorbing (the stopped crash state persists to the horizon) or plain."),
     eval_every: int = typer.Option(5_000, min=0, help="Steps between style evaluations on held-out seeds (0: none)."),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""

@@ -42,6 +42,8 @@ class RunConfig:
     planner_episodes: int | None = None  # default: eval_episodes / shift_episodes
     planner_shift_episodes: int | None = None
     plan_demos: int | None = 5
+    features: str | None = "highway_style"  # the feature map learned over (None: the recorded HighwayFeatures)
+    crash: str = "infeasible"
     rl_algo: str = "dqn"
     rl_steps: int = 6_000
     rl_eval_every: int | None = None  # default: rl_steps // 4
@@ -123,7 +125,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 log(f"[{style}] learning the reward with {algo}")
                 reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam, reserve=cfg.reserve,
                                                    workers=cfg.workers, cache_dir=cache, seed=cfg.seed,
-                                                   plan_demos=cfg.plan_demos), progress=progress)
+                                                   plan_demos=cfg.plan_demos, crash=cfg.crash,
+                                                   features=None if cfg.features is None else {"kind": cfg.features}),
+                                   progress=progress)
                 rpath.with_suffix(".json").write_text(rep.to_json())
                 reward.save(rpath)
             reward = load_reward(rpath)
@@ -178,7 +182,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 style, algo = key.split("/")
                 log(f"[{style}] planner under the {algo} reward, {cname} traffic ({n_ep} seeds)")
                 eps = planner_episodes(reward, range(cfg.eval_seed, cfg.eval_seed + n_ep), env_config=ecfg,
-                                       horizon=horizon_of(ecfg), beam=cfg.planner_beam, reserve=cfg.planner_reserve,
+                                       horizon=horizon_of(ecfg), beam=cfg.planner_beam, reserve=cfg.planner_reserve, crash=cfg.crash,
                                        workers=cfg.workers, progress=progress)
                 evals[cname][f"{style}/planner-{algo}"] = {"metrics": style_metrics(eps),
                                                          "env_return": (float(sum(e.rewards.sum() for e in eps) / len(eps)),)}

@@ -49,12 +49,17 @@ class RewardModel:
         feature_map: the feature map's ``config()`` (rebuild with ``irl_gym.features.make_feature_map``),
             or ``None`` when the features are supplied by the caller.
         offset: constant added to every reward.
+        crash_reward: per-step reward of a crash (terminal) state for learners that treat crashes as
+            infeasible (``irl_gym.trajectory.learn`` with ``crash="infeasible"`` sets it below every step of
+            the crash-free support; :class:`wrappers.LearnedReward` ``terminal="infeasible"`` pays it), or
+            ``None``. Offset included.
     """
 
     kind: str = ""
     feature_names: tuple[str, ...]
     feature_map: dict | None
     offset: float
+    crash_reward: float | None = None
 
     @property
     def dim(self) -> int:
@@ -76,6 +81,8 @@ class RewardModel:
     def with_offset(self, offset: float) -> "RewardModel":
         """A copy whose rewards are shifted by ``offset``."""
         d = self.to_dict()
+        if d["meta"].get("crash_reward") is not None:  # it is a reward value: it moves with the offset
+            d["meta"]["crash_reward"] = float(d["meta"]["crash_reward"]) + float(offset) - float(self.offset)
         d["meta"]["offset"] = float(offset)
         return reward_from_dict(d)
 
@@ -84,7 +91,7 @@ class RewardModel:
         return {
             "schema_version": SCHEMA_VERSION, "kind": self.kind, "feature_names": list(self.feature_names),
             "feature_map": self.feature_map, "offset": float(self.offset),
-        }
+        } | ({} if self.crash_reward is None else {"crash_reward": float(self.crash_reward)})
 
     def to_dict(self) -> dict[str, Any]:
         """``{"meta": JSON-able dict, "arrays": {name: np.ndarray}}``."""
@@ -220,6 +227,16 @@ class NeuralReward(RewardModel):
 
 def reward_from_dict(d: dict[str, Any], *, source: str = "reward dict") -> RewardModel:
     """Rebuild a model from :meth:`RewardModel.to_dict` output."""
+    model = _from_dict(d, source)
+    crash = d["meta"].get("crash_reward")
+    if crash is not None:
+        if not np.isfinite(crash):
+            raise RewardFileError(f"{source}: crash_reward must be a finite number, got {crash!r}")
+        model.crash_reward = float(crash)
+    return model
+
+
+def _from_dict(d: dict[str, Any], source: str) -> RewardModel:
     meta, arrays = d["meta"], d["arrays"]
     version = meta.get("schema_version")
     if not isinstance(version, int) or version > SCHEMA_VERSION:

@@ -87,6 +87,54 @@ def test_terminal_factor_discounted():
         LearnedReward(gym.make("CartPole-v1"), LinearReward(np.zeros(phi.dim), phi.names, phi.config()), terminal="absorbing")
 
 
+def test_infeasible_terminal_pays_the_crash_reward_to_the_horizon(tmp_path):
+    """terminal='infeasible': the terminal step is worth crash_reward for itself and every absorbing step
+    after it; crash_reward survives save/load and moves with the offset; 'auto' picks it when set."""
+    from irl_gym.agents import resolve_terminal
+    from irl_gym.rewards import load_reward
+
+    base = gym.make("CartPole-v1", max_episode_steps=30)
+    phi = ObservationActionFeatures(base.observation_space, base.action_space)
+    reward = LinearReward(np.array([1.0, 0.5, -2.0, 0.3, 1.5, -0.7]), phi.names, phi.config())
+    with pytest.raises(ValueError, match="crash_reward"):
+        LearnedReward(base, reward, phi, terminal="infeasible", gamma=0.8, horizon=30)
+    assert resolve_terminal("auto", reward) == "absorbing"
+    reward.crash_reward = -4.0
+    assert resolve_terminal("auto", reward) == "infeasible"
+    loaded = load_reward(reward.save(tmp_path / "r.npz"))
+    assert loaded.crash_reward == -4.0 and loaded.with_offset(1.5).crash_reward == -2.5
+    env = LearnedReward(base, loaded, phi, terminal="infeasible", gamma=0.8, horizon=30)
+    env.reset(seed=1)
+    n, done = 0, False
+    while not done:
+        _, r, te, tr, info = env.step(int(n % 2 == 0 or n > 6))
+        n += 1
+        done = te or tr
+        if not done:
+            assert r == pytest.approx(info["learned_reward"])  # ordinary steps are untouched
+    assert te and n < 30
+    assert r == pytest.approx(-4.0 * sum(0.8**k for k in range(0, 30 - n + 1)), rel=1e-12)
+    with pytest.raises(ValueError, match="terminal"):
+        resolve_terminal("sometimes", reward)
+
+
+def test_crash_reward_is_below_every_feasible_step():
+    from irl_gym.trajectory.learn import crash_reward_of
+    from irl_gym.trajectory.rollout import Trajectory
+
+    rng = np.random.default_rng(0)
+    names = ("a", "b")
+    reward = LinearReward([1.0, -2.0], names)
+    trajs = [Trajectory(np.zeros(5, np.int64), rng.random((5, 2)), np.zeros(5, np.int64), np.zeros(5, np.int64), False)
+             for _ in range(4)]
+    crashed = Trajectory(np.zeros(5, np.int64), np.full((5, 2), [0.0, 10.0]), np.zeros(5, np.int64), np.zeros(5, np.int64), True)
+    c = crash_reward_of(reward, trajs + [crashed])  # the crashed one (reward -20 per step) does not count
+    r = np.concatenate([reward(t.features) for t in trajs])
+    assert c == pytest.approx(2 * r.min() - r.max()) and c > -20
+    with pytest.raises(ValueError, match="crash-free"):
+        crash_reward_of(reward, [crashed])
+
+
 def test_horizon_of():
     assert horizon_of(TINY) == 6
     assert horizon_of(None) == 30

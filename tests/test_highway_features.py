@@ -135,3 +135,36 @@ def test_needs_the_env():
         HighwayFeatures()(None, 1, None, env=None)
     with pytest.raises(ValueError, match="sigma"):
         HighwayFeatures(sigma=0.0)
+
+
+def test_style_features_extend_the_base_map_with_speed_and_headway_bumps():
+    from irl_gym.features import make_feature_map
+    from irl_gym.features.highway import HEADWAY_CENTRES_S, SPEED_CENTRES_MPS, STYLE_BASE_NAMES, HighwayStyleFeatures
+
+    env = make_highway_env({"duration": 5, "vehicles_count": 8})
+    obs, _ = env.reset(seed=3)
+    base, style = HighwayFeatures(), HighwayStyleFeatures()
+    base.reset(env.unwrapped, obs)
+    style.reset(env.unwrapped, obs)
+    for a in (3, 1, 4, 1):
+        nobs, *_ = env.step(a)
+        x, y = base(obs, a, nobs, env.unwrapped), style(obs, a, nobs, env.unwrapped)
+        obs = nobs
+        nb = len(STYLE_BASE_NAMES)
+        assert y.shape == (len(HighwayStyleFeatures.names),) == (11 + len(SPEED_CENTRES_MPS) + len(HEADWAY_CENTRES_S),)
+        assert "braking" not in style.names and "accelerating" not in style.names
+        np.testing.assert_array_equal(y[:nb], [x[base.names.index(n)] for n in STYLE_BASE_NAMES])  # base values kept
+        speed = x[0] * base.speed_scale
+        bumps = y[nb : nb + len(SPEED_CENTRES_MPS)]
+        # the largest speed bump is the centre nearest the speed
+        assert np.argmax(bumps) == np.argmin(np.abs(np.asarray(SPEED_CENTRES_MPS) - speed))
+        assert np.all((y >= 0) & (y <= 1 + 1e-12))
+        headway = x[base.names.index("front_headway")] * 5.0
+        hb = y[nb + len(SPEED_CENTRES_MPS):]
+        assert np.argmax(hb) == np.argmin(np.abs(np.asarray(HEADWAY_CENTRES_S) - headway))
+    env.close()
+    assert make_feature_map(style.config()).config() == style.config()
+    stopped = style.absorbing(y)
+    assert np.all(stopped[nb : nb + len(SPEED_CENTRES_MPS)] == 0) and stopped[0] == 0 and stopped[style.names.index("collision")] == y[style.names.index("collision")]
+    with pytest.raises(ValueError, match="speed_width"):
+        HighwayStyleFeatures(speed_width=0)

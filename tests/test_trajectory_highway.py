@@ -138,3 +138,44 @@ def test_learn_end_to_end(tiny_demos, tmp_path, algo):
     again, _ = learn(tiny_demos, cfg)
     np.testing.assert_array_equal(again.weights, reward.weights)
     assert {p.name for p in (tmp_path / "cache").rglob("*.npz")} == cached
+
+
+def test_planner_infeasible_crash_prefers_any_crash_free_plan():
+    """Under a cost that rewards crashing (negative collision weight, speed loved), the absorbing planner
+    crashes; with crash='infeasible' the plan is the cheapest crash-free one, which exists on this seed."""
+    names = HighwayFeatures.names
+    w = np.zeros(len(names))
+    w[names.index("speed")], w[names.index("collision")] = -1.0, -20.0
+    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
+           "features": FMAP, "horizon": 10, "beam": 2, "reserve": 2, "cost_weights": w.tolist()}
+    absorbing = plan(job)
+    feasible = plan(job | {"crash": "infeasible"})
+    assert absorbing.terminated and not feasible.terminated
+    assert (feasible.features @ w).sum() > (absorbing.features @ w).sum()  # it gave up a cheaper (crashed) plan
+    with pytest.raises(ValueError, match="crash"):
+        plan(job | {"crash": "sometimes"})
+
+
+def test_learn_with_style_features_and_infeasible_crashes(tmp_path):
+    """Learning over a feature map other than the recorded one replays the demos with it; with
+    crash='infeasible' crashed candidates leave the support, so the collision feature never enters the fit
+    (its weight stays exactly 0), while crash='absorbing' keeps them in and learns a collision weight."""
+    from irl_gym.features.highway import HighwayStyleFeatures
+
+    dense = {"vehicles_count": 12, "duration": 8, "vehicles_density": 2.0}
+    record_style("tailgating", episodes=2, seed=1, out=tmp_path / "dense", env_config=dense, progress=False)  # no demo crashes
+    demo_set = demos.load(tmp_path / "dense")
+    style = HighwayStyleFeatures().config()
+    common = dict(algo="maxent", candidates=12, rounds=0, cache_dir=str(tmp_path / "cache"), features=style)
+    reward, report = learn(demo_set, LearnConfig(**common))
+    assert reward.feature_names == HighwayStyleFeatures.names and reward.feature_map == style
+    col = HighwayStyleFeatures.names.index("collision")
+    assert report.cost_weights[col] == 0.0
+    _, rep2 = learn(demo_set, LearnConfig(**common, crash="absorbing"))
+    assert sum(rep2.candidates_per_demo) == sum(report.candidates_per_demo)  # same pool ...
+    assert report.curves[0]["candidates"] < rep2.curves[0]["candidates"]  # ... but crashed ones left the support
+    assert rep2.cost_weights[col] > 0.0  # the demos never crash: in the support, crashing is learned as costly
+    with pytest.raises(ValueError, match="crash"):
+        LearnConfig(crash="never")
+    with pytest.raises(ValueError, match="features"):
+        LearnConfig(features="highway_style")

@@ -12,6 +12,9 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from irl_gym.features import absorbing_features, make_feature_map
 from irl_gym.rewards import RewardModel, load_reward, reward_from_dict
 
+TERMINAL_MODES = ("plain", "absorbing", "infeasible")
+"""How :class:`LearnedReward` values a terminal (crash) step."""
+
 ObsType = TypeVar("ObsType")
 ActType = TypeVar("ActType")
 
@@ -85,7 +88,11 @@ class LearnedReward(
             state — highway: the crash scene with the ego stopped; maps without one repeat ``phi_n``). This
             removes the survival bias of rewards that are negative at every step (ending early is not a way
             out), and matches the IRL learners, which pad crashed trajectories the same way.
-        gamma: the agent's discount (for ``"absorbing"``).
+            ``"infeasible"``: for rewards learned with crashes infeasible (``reward.crash_reward`` set, see
+            :func:`irl_gym.trajectory.learn.crash_reward_of`): the terminal step and the absorbing state after
+            it are all worth ``crash_reward``, i.e. the terminal step's reward is
+            ``crash_reward * sum_{k=0}^{H-n} gamma^k`` — below what any crash-free continuation earns.
+        gamma: the agent's discount (for ``"absorbing"`` / ``"infeasible"``).
         horizon: the episode length in steps ``H`` (for ``"absorbing"``).
 
     ``info["features"]`` holds the step's feature vector, ``info["learned_reward"]`` the step's learned
@@ -107,10 +114,13 @@ class LearnedReward(
     def __init__(self, env: gym.Env[ObsType, ActType], reward: RewardModel | str | os.PathLike | dict, features: Any = None,
                  *, terminal: str = "plain", gamma: float = 1.0, horizon: int | None = None):
         reward = _as_model(reward)
-        if terminal not in ("plain", "absorbing"):
-            raise ValueError(f"terminal must be 'plain' or 'absorbing', got {terminal!r}")
-        if terminal == "absorbing" and (horizon is None or horizon < 1 or not 0 < gamma <= 1):
-            raise ValueError(f"terminal='absorbing' needs horizon ≥ 1 and 0 < gamma ≤ 1, got horizon={horizon}, gamma={gamma}")
+        if terminal not in TERMINAL_MODES:
+            raise ValueError(f"terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
+        if terminal != "plain" and (horizon is None or horizon < 1 or not 0 < gamma <= 1):
+            raise ValueError(f"terminal={terminal!r} needs horizon ≥ 1 and 0 < gamma ≤ 1, got horizon={horizon}, gamma={gamma}")
+        if terminal == "infeasible" and reward.crash_reward is None:
+            raise ValueError("terminal='infeasible' needs a reward with crash_reward set (learned with "
+                             "crash='infeasible'); use terminal='absorbing' for this reward")
         # Record plain data, not live objects (RecordConstructorArgs deep-copies what it is given).
         gym.utils.RecordConstructorArgs.__init__(
             self, reward=reward.to_dict(), features=None if features is None or isinstance(features, dict) else features.config(),
@@ -147,7 +157,9 @@ class LearnedReward(
         phi = np.asarray(self.features(self._last_obs, action, obs, self.env.unwrapped), dtype=np.float64)
         r = float(self.reward_model(phi[None])[0])
         info["learned_reward"] = r  # the step's own reward, before any terminal valuation
-        if terminated and self.terminal == "absorbing":
+        if terminated and self.terminal == "infeasible":
+            r = float(self.reward_model.crash_reward) * self.terminal_factor(self._t)
+        elif terminated and self.terminal == "absorbing":
             rest = self.terminal_factor(self._t) - 1.0  # sum_{k=1}^{H-n} gamma^k
             if rest > 0.0:
                 r_abs = float(self.reward_model(absorbing_features(self.features, phi)[None])[0])

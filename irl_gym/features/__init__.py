@@ -19,6 +19,7 @@ __all__ = [
     "FeatureMap",
     "HighwayFeatures",
     "HighwayMeasurements",
+    "HighwayStyleFeatures",
     "ObservationActionFeatures",
     "absorbing_features",
     "make_feature_map",
@@ -27,7 +28,7 @@ __all__ = [
 
 
 def __getattr__(name):  # lazy: highway-env is imported only when a highway map is asked for
-    if name in ("HighwayFeatures", "HighwayMeasurements"):
+    if name in ("HighwayFeatures", "HighwayMeasurements", "HighwayStyleFeatures"):
         from irl_gym.features import highway
 
         return getattr(highway, name)

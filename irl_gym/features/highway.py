@@ -210,9 +210,76 @@ class HighwayFeatures(_HighwayMap):
         """
         out = np.array(phi, dtype=np.float64, copy=True)
         if out.shape != (len(self.names),):
-            raise ValueError(f"HighwayFeatures.absorbing: phi must have shape ({len(self.names)},), got {out.shape}")
+            raise ValueError(f"{type(self).__name__}.absorbing: phi must have shape ({len(self.names)},), got {out.shape}")
         out[[self.names.index(n) for n in self._STOPPED]] = 0.0
         return out
+
+
+SPEED_CENTRES_MPS: tuple[float, ...] = (17.5, 20.0, 22.5, 25.0, 27.5, 30.0)
+"""Centres of :class:`HighwayStyleFeatures`' speed bumps [m/s] (traffic drives 21-24 m/s)."""
+HEADWAY_CENTRES_S: tuple[float, ...] = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0)
+"""Centres of :class:`HighwayStyleFeatures`' headway bumps [s] (``time_behind`` counts headways < 1 s)."""
+STYLE_BASE_NAMES: tuple[str, ...] = tuple(n for n in HighwayFeatures.names if n not in ("accelerating", "braking"))
+"""The :class:`HighwayFeatures` that :class:`HighwayStyleFeatures` keeps (all but the speed-change rates)."""
+
+
+@register_feature_map("highway_style")
+class HighwayStyleFeatures(HighwayFeatures):
+    """Features for learning driving *styles*: :class:`HighwayFeatures` without its two rate features, plus
+    Gaussian bumps over forward speed and front time headway.
+
+    A linear reward over monotone features (``speed``, ``front_headway``) can only prefer *more* or *less*
+    of them, so the best trajectory under it sits at an extreme (the fastest speed, the smallest or the
+    largest gap) even when the demonstrator keeps a set-point (a tailgater's 0.9 s, an evasive driver's
+    21 m/s). Bumps ``exp(-(x - c)^2 / 2 w^2)`` at a few centres ``c`` let the same linear reward prefer a
+    *value*: the learned weights over the bumps are a (smoothed) preference profile over speed and headway.
+    ``accelerating`` and ``braking`` are left out: they measure the speed *change* a planner sets directly,
+    so a weight of either sign on one of them is collected by oscillating (``FASTER``, ``SLOWER``, ...)
+    rather than by driving in a style; how a style brakes follows from the speed and gap it prefers.
+
+    The vector is :data:`STYLE_BASE_NAMES` followed by ``speed_<c>`` for ``c`` in :data:`SPEED_CENTRES_MPS`
+    (width ``speed_width`` m/s) and ``headway_<c>`` for ``c`` in :data:`HEADWAY_CENTRES_S` (width
+    ``headway_width`` s; the headway is the one of ``front_headway``, ``5 s`` with no car ahead).
+
+    Args:
+        speed_width: width of the speed bumps [m/s], > 0.
+        headway_width: width of the headway bumps [s], > 0.
+        **kwargs: :class:`HighwayFeatures` options.
+
+    Example:
+        >>> HighwayStyleFeatures().dim
+        24
+    """
+
+    kind = "highway_style"
+    names = STYLE_BASE_NAMES + tuple(f"speed_{c:g}" for c in SPEED_CENTRES_MPS) + tuple(
+        f"headway_{c:g}" for c in HEADWAY_CENTRES_S)
+    _STOPPED = ("speed", "lane_change") + tuple(f"speed_{c:g}" for c in SPEED_CENTRES_MPS)
+    _BASE = [HighwayFeatures.names.index(n) for n in STYLE_BASE_NAMES]
+
+    def __init__(self, speed_width: float = 1.25, headway_width: float = 0.3, **kwargs):
+        super().__init__(**kwargs)
+        for name, value in (("speed_width", speed_width), ("headway_width", headway_width)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"HighwayStyleFeatures {name} must be a positive number, got {value!r}")
+        self.speed_width = float(speed_width)
+        self.headway_width = float(headway_width)
+        self._speed_c = np.asarray(SPEED_CENTRES_MPS)
+        self._headway_c = np.asarray(HEADWAY_CENTRES_S)
+
+    def config(self) -> dict[str, Any]:
+        return super().config() | {"kind": self.kind, "speed_width": self.speed_width, "headway_width": self.headway_width}
+
+    def __call__(self, obs: Any, action: Any, next_obs: Any, env=None) -> np.ndarray:
+        """Features of the transition that just happened in ``env`` (unwrapped, after the step): ``(24,) float64``."""
+        base = super().__call__(obs, action, next_obs, env)
+        speed = base[0] * self.speed_scale
+        headway = base[10] * HEADWAY_CAP_S
+        return np.concatenate([
+            base[self._BASE],
+            np.exp(-0.5 * ((speed - self._speed_c) / self.speed_width) ** 2),
+            np.exp(-0.5 * ((headway - self._headway_c) / self.headway_width) ** 2),
+        ])
 
 
 @register_feature_map("highway_measurements")

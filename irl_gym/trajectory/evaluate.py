@@ -32,25 +32,28 @@ class _OpenLoop:
 
 
 def plan_actions(reward: RewardModel, seeds, *, env_config: dict | None, horizon: int, beam: int = 3,
-                 reserve: int = 0, workers: int = 1, progress: bool = False) -> list[list[int]]:
+                 reserve: int = 0, crash: str = "absorbing", workers: int = 1, progress: bool = False) -> list[list[int]]:
     """Beam-search plans (action lists) under ``reward`` (cost = -reward) from each seed (``reserve``: safe
-    nodes kept beside the beam, see :mod:`irl_gym.trajectory.planner`)."""
+    nodes kept beside the beam; ``crash``: ``"absorbing"`` or ``"infeasible"``; see
+    :mod:`irl_gym.trajectory.planner`)."""
     if reward.feature_map is None:
         raise ValueError("planner evaluation needs a reward with its feature-map config")
     jobs = [{"env_config": env_config, "seed": int(s), "options": None, "features": reward.feature_map,
              "horizon": int(horizon), "reward": reward.to_dict(), "beam": beam}
-            | ({"reserve": int(reserve)} if reserve else {}) for s in seeds]
+            | ({"reserve": int(reserve)} if reserve else {}) | ({"crash": crash} if crash != "absorbing" else {})
+            for s in seeds]
     return [t.actions.tolist() for t in parallel_map(plan, jobs, workers=workers, progress=progress, desc="plan", unit="plan")]
 
 
 def planner_episodes(reward: RewardModel, seeds, *, env_config: dict | None = None, horizon: int = 30,
-                     beam: int = 3, reserve: int = 0, workers: int = 1, progress: bool = False) -> list:
+                     beam: int = 3, reserve: int = 0, crash: str = "absorbing", workers: int = 1,
+                     progress: bool = False) -> list:
     """Measured episodes of the planner driving under ``reward`` from each seed."""
     from irl_gym.evaluation import rollout_episodes
     from irl_gym.highway.env import make_highway_env
 
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=horizon, beam=beam, reserve=reserve,
-                         workers=workers, progress=progress)
+                         crash=crash, workers=workers, progress=progress)
     env = make_highway_env(env_config)
     out = []
     for s, acts in zip(seeds, plans):

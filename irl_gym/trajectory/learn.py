@@ -30,6 +30,7 @@ from irl_gym.trajectory import maxent, mmp
 from irl_gym.trajectory.rollout import Trajectory, cached_plan, cached_rollout
 
 ALGOS = ("maxent", "mmp")
+CRASH_MODES = ("infeasible", "absorbing")
 
 
 @dataclass
@@ -54,6 +55,16 @@ class LearnConfig:
             rounds affordable on large demo sets.
         reward: ``"linear"`` (default) or ``"neural"`` (a torch MLP per step; MaxEnt only).
         hidden: hidden sizes of the neural reward.
+        features: a feature-map config (``make_feature_map`` dict, e.g. ``{"kind": "highway_style"}``) to
+            learn over instead of the one the demos were recorded with (the demos are replayed from their
+            seeds, so any map over the simulator state works); ``None``: the recorded map.
+        crash: how a crash (terminal step) counts. ``"infeasible"`` (default): the demonstrators never crash,
+            so crashing trajectories are outside the support — crashed candidates leave the MaxEnt
+            normaliser and the MMP constraint set (of every demo that did not crash itself: a crashed demo
+            keeps them, as the assumption does not hold for it), and the planner returns a crashed plan only when no
+            crash-free one completes. ``"absorbing"``: crashed candidates stay in, valued as their absorbing
+            state to the horizon (:func:`irl_gym.features.absorbing_features`), and the cost must learn to
+            avoid crashes from the demos alone.
     """
 
     algo: str = "maxent"
@@ -74,8 +85,14 @@ class LearnConfig:
     reward: str = "linear"
     hidden: tuple[int, ...] = (32, 32)
     plan_demos: int | None = None
+    features: dict | None = None
+    crash: str = "infeasible"
 
     def __post_init__(self):
+        if self.crash not in CRASH_MODES:
+            raise ValueError(f"crash must be one of {CRASH_MODES}, got {self.crash!r}")
+        if self.features is not None and not (isinstance(self.features, dict) and "kind" in self.features):
+            raise ValueError(f"features must be a feature-map config dict with a 'kind' key, got {self.features!r}")
         if self.reward not in ("linear", "neural"):
             raise ValueError(f"reward must be 'linear' or 'neural', got {self.reward!r}")
         if self.reward == "neural" and self.algo != "maxent":
@@ -175,14 +192,21 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     cfg = config or LearnConfig()
     if len(demos) == 0:
         raise DemonstrationError("learn: no demonstrations")
-    fmap = demos.feature_map_config
-    if fmap is None or demos[0].features is None:
-        raise DemonstrationError("learn: the demonstrations carry no features / feature-map config; record them with features=...")
+    recorded = demos.feature_map_config
+    if cfg.features is None and (recorded is None or demos[0].features is None):
+        raise DemonstrationError("learn: the demonstrations carry no features / feature-map config; record them with "
+                                 "features=... or pass LearnConfig(features=<feature-map config>)")
+    fmap = cfg.features if cfg.features is not None else recorded
     if any(ep.seed is None for ep in demos):
         raise DemonstrationError("learn: every episode needs its reset seed to replay its start state")
     env_cfg = env_config if env_config is not None else env_config_of(demos)
     H = max(len(ep) for ep in demos)
-    names = list(demos.feature_names)
+    if cfg.features is not None:
+        from irl_gym.features import make_feature_map
+
+        names = list(make_feature_map(fmap).names)
+    else:
+        names = list(demos.feature_names)
     rng = np.random.default_rng(cfg.seed)
     timings: dict[str, float] = {}
 
@@ -194,7 +218,8 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     t0 = time.perf_counter()
     replays = parallel_map(cached_rollout, [job(ep, {"kind": "actions", "actions": ep.actions.astype(int).tolist()}) for ep in demos],
                            workers=cfg.workers, progress=progress, desc="replay demos", unit="demo")
-    diff = max(float(np.max(np.abs(r.features[: len(ep)] - ep.features))) for r, ep in zip(replays, demos))
+    same_map = fmap == recorded and demos[0].features is not None
+    diff = max(float(np.max(np.abs(r.features[: len(ep)] - ep.features))) for r, ep in zip(replays, demos)) if same_map else 0.0
     if diff > 1e-6:
         warnings.warn(f"replaying the demos from their seeds differs from the recorded features by {diff:.3g}: "
                       "was the env config the same?", stacklevel=2)
@@ -217,20 +242,24 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     timings["plans_s"] = 0.0
     for rnd in range(cfg.rounds + 1):
         cands = [_dedupe([c for c in cs if not np.array_equal(c.actions, r.actions)]) for cs, r in zip(cands, replays)]
-        cand_phi = [np.stack([c.feature_sum for c in cs]) if cs else np.zeros((0, len(names))) for cs in cands]
+        # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
+        support = [[c for c in cs if not c.terminated] if cfg.crash == "infeasible" and not r.terminated else cs
+                   for cs, r in zip(cands, replays)]
+        cand_phi = [np.stack([c.feature_sum for c in cs]) if cs else np.zeros((0, len(names))) for cs in support]
         if neural is not None:
             fit = maxent.fit_maxent_neural(np.stack([r.features for r in replays]),
-                                           [np.stack([c.features for c in cs]) for cs in cands], neural,
+                                           [np.stack([c.features for c in cs]) if cs else np.zeros((0, H, len(names)))
+                                            for cs in support], neural,
                                            beta=cfg.beta, seed=cfg.seed)
         elif cfg.algo == "maxent":
             fit = maxent.fit_maxent(demo_phi, cand_phi, beta=cfg.beta, l2=cfg.l2, w0=w)
         else:
-            losses = [np.array([mmp.margin_loss(c.lanes, c.speed_bins, r.lanes, r.speed_bins) for c in cs]) for cs, r in zip(cands, replays)]
+            losses = [np.array([mmp.margin_loss(c.lanes, c.speed_bins, r.lanes, r.speed_bins) for c in cs]) for cs, r in zip(support, replays)]
             fit = mmp.fit_mmp(demo_phi, cand_phi, losses, lam=cfg.lam, alpha=cfg.alpha, schedule=cfg.schedule,
                               iterations=cfg.iterations, w0=w, margin_scale=cfg.margin_scale)
         w = fit.cost_weights
         report.curves.append({"round": rnd, "objective": fit.objective, "gap": fit.gap, "converged": fit.converged,
-                              "iterations": fit.iterations, "candidates": int(np.mean([len(c) for c in cands]))})
+                              "iterations": fit.iterations, "candidates": int(np.mean([len(c) for c in support]))})
         if rnd == cfg.rounds:
             break
         tp = time.perf_counter()
@@ -241,7 +270,8 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             ep, r = demos[i], replays[i]
             planned.append(i)
             pj = {"env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap, "horizon": H,
-                  "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {})
+                  "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {}) \
+                | ({"crash": "infeasible"} if cfg.crash == "infeasible" else {})
             pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
             if cfg.algo == "mmp":
                 pj |= {"demo_lanes": r.lanes.tolist(), "demo_speed_bins": r.speed_bins.tolist(), "margin_scale": cfg.margin_scale}
@@ -257,4 +287,20 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     report.timings_s = timings
     report.replay_max_abs_diff = diff
     reward = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
+    if cfg.crash == "infeasible":
+        reward.crash_reward = crash_reward_of(reward, replays + [c for cs in support for c in cs])
     return reward, report
+
+
+def crash_reward_of(reward: RewardModel, trajectories: list[Trajectory]) -> float:
+    """The per-step reward a crash is worth when crashes are infeasible: ``r_min - (r_max - r_min)`` over
+    the steps of the crash-free ``trajectories`` (the demos and the support). Every feasible step is worth
+    at least ``r_min``, so ending in a crash (the crash step and the absorbing state after it valued at this
+    floor, :class:`wrappers.LearnedReward` ``terminal="infeasible"``) is worse than any way of driving on
+    that the support contains, by at least the reward's own spread per step."""
+    steps = [t.features for t in trajectories if not t.terminated]
+    if not steps:
+        raise ValueError("crash_reward_of: no crash-free trajectory to bound the reward over")
+    r = reward(np.concatenate(steps))
+    lo, hi = float(r.min()), float(r.max())
+    return lo - (hi - lo)

@@ -18,6 +18,9 @@ every continuation a crash, although a slightly more expensive node one step ear
 beam — safe meaning the ego can still shed its closing speed to the car ahead, and the car behind its
 closing speed to the ego (:func:`irl_gym.highway.experts.can_shed`) — so a crash-free continuation stays in
 the search. The reserve only adds candidates; the plan is still the cheapest completed node under the cost.
+
+With ``crash = "infeasible"`` (job key; default ``"absorbing"``) crashed nodes are not plans: the result is the
+cheapest crash-free completed node, and a crashed one (the cheapest) only when no crash-free node completes.
 """
 
 from __future__ import annotations
@@ -97,8 +100,12 @@ def plan(job: dict) -> Trajectory:
             return 0.0
         return mscale * float(lane != demo_lanes[t] or sb != demo_speeds[t]) / H
 
+    infeasible = job.get("crash", "absorbing") == "infeasible"
+    if job.get("crash", "absorbing") not in ("absorbing", "infeasible"):
+        raise ValueError(f"plan: job 'crash' must be 'absorbing' or 'infeasible', got {job.get('crash')!r}")
     beam = [_Node(0.0, root_env, phi, obs, [], [], [], [])]
     done: list[_Node] = []
+    crashed: list[_Node] = []
     for t in range(H):
         children: dict[tuple, _Node] = {}
         for node in beam:
@@ -115,7 +122,7 @@ def plan(job: dict) -> Trajectory:
                         c_abs = step_cost(absorbing_features(f, x) if term else x)
                         for k in range(t + 1, H):
                             child.cost += c_abs - step_margin(k, lane, sb)
-                    done.append(child)
+                    (crashed if infeasible and term else done).append(child)
                     continue
                 key = (lane, sb, round(float(e.vehicle.position[0]) * 2) / 2, round(float(e.vehicle.position[1]), 1))
                 if key not in children or children[key].cost > c:
@@ -126,7 +133,7 @@ def plan(job: dict) -> Trajectory:
             beam += [n for n in ranked[B:] if _safe(n.env)][:R]
         if not beam:
             break
-    best = min(done, key=lambda n: n.cost)
+    best = min(done or crashed, key=lambda n: n.cost)
     terminated = len(best.actions) < H
     return Trajectory(np.asarray(best.actions, np.int64), pad_features(best.feats, H, phi, terminated),
                       pad(best.lanes, H).astype(np.int64), pad(best.speeds, H).astype(np.int64), terminated)

@@ -34,7 +34,7 @@ import numpy as np
 
 from irl_gym.features.base import absorbing_features
 
-CACHE_VERSION = 2  # 2: crashed candidates padded with absorbing-state features
+CACHE_VERSION = 3  # 2: crashed candidates padded with absorbing-state features; 3: highway_style map settled
 _ENVS: dict[str, Any] = {}  # per-process: one env per config
 
 
