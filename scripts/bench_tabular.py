@@ -5,9 +5,12 @@
 Random MDPs in seals' ``RandomTransitionEnv`` style (``A = 5``, ``H = 50``, up to 5 successors per
 state-action). Two tables, each measured in one run on one machine:
 
-1. *vs imitation*: our ``soft_value_iteration`` + ``occupancy`` (full float64 arrays) against imitation's
+1. *vs imitation*: our ``soft_value_iteration`` + ``occupancy`` (full float64 arrays; the default engine, the
+   serial numba kernels of :mod:`irl_gym.tabular._serial` when numba is installed) against imitation's
    ``mce_partition_fh`` + ``mce_occupancy_measures`` on the same MDP (dense ``(S, A, S)`` for imitation),
-   run in its own venv (``scripts/crosscheck/peer.py``); the ratio and the max abs differences of V and D.
+   run in its own venv (``scripts/crosscheck/peer.py``); the ratio and the max abs differences of V and D;
+   then the scipy engine's time in the same run, its ratio to imitation, and ``max|dV|`` / ``max|dD|`` between
+   the two engines.
    Skipped, with a note, when that venv does not exist (build it with ``scripts/crosscheck_imitation.py``).
 2. *scaling*: one full MaxEnt iteration (:func:`irl_gym.tabular.maxent_gradient`: soft backward pass with a
    float32 policy, forward occupancy pass, feature contraction) on the fast backend (numba kernels,
@@ -57,23 +60,28 @@ def bench_vs_imitation(args, rng) -> None:
     if not has_imitation(args.venv):
         print(f"(skipped: no imitation 1.0.1 venv at {args.venv}; run scripts/crosscheck_imitation.py to build it)")
         return
-    print(f"{'S':>6} {'nnz':>9} {'imitation s':>12} {'ours s':>9} {'speed-up':>9} {'max|dV|':>9} {'max|dD|':>9}")
+    print(f"{'S':>6} {'nnz':>9} {'imitation s':>12} {'ours s':>9} {'speed-up':>9} {'max|dV|':>9} {'max|dD|':>9} "
+          f"{'scipy s':>9} {'scipy x':>8} {'eng|dV|':>9} {'eng|dD|':>9}")
     for S in args.imitation_sizes:
         mdp = random_mdp(S, args.actions, args.branch, args.horizon, rng)
         reward = rng.standard_normal(S)
         repeat = 5 if S <= 1000 else 1
         peer = run_imitation(args.venv, mdp.to_dense(), mdp.initial_dist, reward, args.horizon, 1.0, repeat=repeat)
 
-        def ours():
-            V, _, pi = soft_value_iteration(mdp, reward)
-            D, _ = occupancy(mdp, pi)
+        def ours(engine="auto"):
+            V, _, pi = soft_value_iteration(mdp, reward, engine=engine)
+            D, _ = occupancy(mdp, pi, engine=engine)
             return V, D
 
+        ours()  # numba's first call (compile or cache load) and the MDP's cached kernel layout
         t_ours = best_time(ours, 20)  # cheap: many tries find a quiet moment on a shared machine
+        t_scipy = best_time(lambda: ours("scipy"), 20)
         V, D = ours()
+        Vs, Ds = ours("scipy")
         t_peer = float(peer["seconds"])
         print(f"{S:>6} {mdp.nnz:>9} {t_peer:>12.3f} {t_ours:>9.4f} {t_peer / t_ours:>8.0f}x "
-              f"{np.abs(V - peer['V']).max():>9.1e} {np.abs(D - peer['D']).max():>9.1e}")
+              f"{np.abs(V - peer['V']).max():>9.1e} {np.abs(D - peer['D']).max():>9.1e} "
+              f"{t_scipy:>9.4f} {t_peer / t_scipy:>7.0f}x {np.abs(V - Vs).max():>9.1e} {np.abs(D - Ds).max():>9.1e}")
 
 
 def bench_scaling(args, rng) -> None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from irl_gym.tabular import _fast
+from irl_gym.tabular import _fast, _serial
 from irl_gym.tabular.mdp import FiniteMDP
 
 FAST_MIN_NNZ = 2**20
@@ -85,6 +85,21 @@ def use_fast(mdp: FiniteMDP, backend: str, causal: bool = True) -> bool:
     raise ValueError(f'backend must be "auto", "exact" or "fast", got {backend!r}')
 
 
+def use_numba(engine: str, causal: bool = True) -> bool:
+    """Resolve ``engine`` (``"auto"``, ``"numba"`` or ``"scipy"``) of the full-array functions."""
+    if engine == "scipy":
+        return False
+    if engine == "numba":
+        if not causal:
+            raise ValueError('engine="numba" implements the causal (MCE) backup only; use engine="scipy"')
+        if not _fast.HAVE_NUMBA:
+            raise ValueError('engine="numba" needs numba (pip install numba)')
+        return True
+    if engine == "auto":
+        return causal and _fast.HAVE_NUMBA
+    raise ValueError(f'engine must be "auto", "numba" or "scipy", got {engine!r}')
+
+
 def expected_next_value(mdp: FiniteMDP, next_value: np.ndarray, causal: bool = True) -> np.ndarray:
     """``(A, S)`` backup of a next-step value ``(S,)`` (note: action-major).
 
@@ -136,7 +151,8 @@ def _logsumexp_actions(q: np.ndarray, policy_out: np.ndarray | None = None) -> n
 
 # -------------------------------------------------------------------------------------- soft planning
 def soft_value_iteration(
-    mdp: FiniteMDP, reward: np.ndarray, *, discount: float | None = None, causal: bool = True
+    mdp: FiniteMDP, reward: np.ndarray, *, discount: float | None = None, causal: bool = True,
+    engine: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Finite-horizon soft value iteration (reward maximised).
 
@@ -145,6 +161,9 @@ def soft_value_iteration(
         reward: ``(S,)`` or ``(S, A)`` reward per step.
         discount: overrides ``mdp.discount``.
         causal: MCE backup (``True``, imitation's ``mce_partition_fh``) or MaxEnt log-expectation backup.
+        engine: ``"auto"`` (default: ``"numba"`` when numba is importable and ``causal``), ``"numba"`` (one
+            serial compiled float64 call, :mod:`irl_gym.tabular._serial`; agrees with ``"scipy"`` to ~1e-13)
+            or ``"scipy"`` (per-step sparse products, the reference).
 
     Returns:
         ``V (H, S)``, ``Q (H, S, A)``, ``policy (H, S, A)``, float64 (``Q`` and ``policy`` are views of
@@ -154,6 +173,9 @@ def soft_value_iteration(
     R = reward_as(mdp, reward)
     g = _discount(mdp, discount)
     H, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
+    if use_numba(engine, causal):
+        V, Q, policy = _serial.soft_value_iteration(mdp, R, g)
+        return V, Q.transpose(0, 2, 1), policy.transpose(0, 2, 1)
     V = np.empty((H, S))
     Q = np.empty((H, A, S))
     policy = np.empty((H, A, S))
@@ -290,6 +312,7 @@ def occupancy(
     *,
     start_dist: np.ndarray | None = None,
     discount: float | None = None,
+    engine: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """State occupancy of a policy (imitation's ``mce_occupancy_measures`` with ``pi`` given).
 
@@ -297,6 +320,9 @@ def occupancy(
         policy: ``(H, S, A)`` action probabilities, or ``(H, S)`` int actions.
         start_dist: ``(S,)`` (default ``mdp.initial_dist``).
         discount: weight ``discount**t`` in ``D_cum`` (default ``mdp.discount``).
+        engine: ``"auto"``, ``"numba"`` or ``"scipy"``, as in :func:`soft_value_iteration` (the numba kernel
+            reads a float64 policy in place when it is a view of an action-major buffer, as
+            :func:`soft_value_iteration` returns; other float policies are copied to that layout once).
 
     Returns:
         ``D (H+1, S)`` (each row sums to 1) and ``D_cum (S,) = sum_{t<=H} discount**t D[t]``.
@@ -304,6 +330,12 @@ def occupancy(
     pi = _check_policy(mdp, policy)
     g = _discount(mdp, discount)
     H, A = mdp.horizon, mdp.n_actions
+    if use_numba(engine):
+        pol = pi.transpose(0, 2, 1) if pi.ndim == 3 else pi
+        pol = np.ascontiguousarray(pol, dtype=np.float64 if pi.ndim == 3 else np.int64)
+        D = _serial.occupancy(mdp, pol, _start(mdp, start_dist))
+        D_cum = np.polynomial.polynomial.polyval(g, D) if g != 1.0 else D.sum(axis=0)
+        return D, D_cum
     Tt = mdp.transitions.T  # a free CSC view: the product scatters each (s, a) mass onto its successors
     D = np.empty((H + 1, mdp.n_states))
     D[0] = _start(mdp, start_dist)
