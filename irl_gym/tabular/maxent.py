@@ -37,8 +37,19 @@ from typing import Sequence
 import numpy as np
 
 from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
-from irl_gym.tabular import _fast
+from irl_gym.tabular import _adjoint, _fast
 from irl_gym.tabular.planning import _start, forward_visitation, reward_as, soft_policy, use_fast
+
+
+def _use_adjoint(backend: str, causal: bool) -> bool:
+    """``backend="adjoint"``: the backward-only recursion of :mod:`irl_gym.tabular._adjoint` (causal only)."""
+    if backend != "adjoint":
+        return False
+    if not causal:
+        raise ValueError('backend="adjoint" implements the causal (MCE) backup only; use backend="exact"')
+    if not _fast.HAVE_NUMBA:
+        raise ValueError('backend="adjoint" needs numba (pip install numba)')
+    return True
 
 
 @dataclass(frozen=True)
@@ -61,9 +72,13 @@ class MaxEntConfig:
             its reward (:meth:`FiniteMDP.duplicate_action_counts`). Without it, an absorbing goal state with
             ``A`` actions gives the model a ``log A`` per-step bonus for arriving early, which biases the
             learned costs. False reproduces imitation's ``MCEIRL`` model.
-        backend: ``"auto"`` (default), ``"exact"`` or ``"fast"``: how the soft backward and forward passes run
-            (:mod:`irl_gym.tabular.planning`; ``"fast"`` stores transition probabilities as float32, so expected
-            feature counts move by ~1e-7 relative; ``"auto"`` picks it for MDPs with ``>= 2**20`` transitions).
+        backend: ``"auto"`` (default), ``"exact"``, ``"fast"`` or ``"adjoint"``: how the soft backward and forward
+            passes run (:mod:`irl_gym.tabular.planning`; ``"fast"`` stores transition probabilities as float32, so
+            expected feature counts move by ~1e-7 relative; ``"auto"`` picks it for MDPs with ``>= 2**20``
+            transitions). ``"adjoint"`` (linear variant; the neural one needs per-state counts and runs
+            ``"fast"``): the same float32 numerics in one backward pass that carries the expected future features
+            instead of storing the policy (:mod:`irl_gym.tabular._adjoint`; no ``(H, S, A)`` buffer, but slower on
+            large random MDPs, see ``scripts/bench_tabular.py``).
     """
 
     beta: float = 1.0
@@ -87,8 +102,10 @@ class MaxEntConfig:
             raise ValueError("MaxEntConfig: learning_rate must be > 0 and max_iter, tol, l2 >= 0")
         if self.policy_dtype not in ("float32", "float64"):
             raise ValueError(f"MaxEntConfig.policy_dtype must be 'float32' or 'float64', got {self.policy_dtype!r}")
-        if self.backend not in ("auto", "exact", "fast"):
-            raise ValueError(f"MaxEntConfig.backend must be 'auto', 'exact' or 'fast', got {self.backend!r}")
+        if self.backend not in ("auto", "exact", "fast", "adjoint"):
+            raise ValueError(
+                f"MaxEntConfig.backend must be 'auto', 'exact', 'fast' or 'adjoint', got {self.backend!r}"
+            )
 
 
 @dataclass
@@ -169,7 +186,9 @@ def maxent_gradient(
         demo_features: ``(d,)`` mean demonstration feature counts ``phi_D``.
         start_dist: start distribution of the model's paths (default ``mdp.initial_dist``).
         policy_dtype: storage dtype of the soft policy (float32: ``4 H S A`` bytes).
-        backend: ``"auto"``, ``"exact"`` or ``"fast"`` (:mod:`irl_gym.tabular.planning`). The fast path keeps
+        backend: ``"auto"``, ``"exact"``, ``"fast"`` (:mod:`irl_gym.tabular.planning`) or ``"adjoint"``
+            (:func:`irl_gym.tabular._adjoint.expected_features`: one backward pass carrying ``E phi`` to come, no
+            policy buffer and no forward pass; float32 transitions as ``"fast"``). The fast path keeps
             per-state counts only (for ``(S, d)`` features) and writes its policy into a buffer kept with the
             MDP's cached layout (``4 H S A`` bytes, reused by the next call; :func:`irl_gym.tabular._fast.release`
             frees it): fresh pages cost more than the passes on large MDPs.
@@ -178,7 +197,12 @@ def maxent_gradient(
         ``grad (d,) = -beta (phi_D - E phi)`` (ascent direction of the log-likelihood) and ``E phi (d,)``.
     """
     reward = -beta * mdp.linear_cost(cost_weights)
-    if use_fast(mdp, backend, causal):
+    if _use_adjoint(backend, causal):
+        expected, _ = _adjoint.expected_features(
+            _adjoint.layout(mdp), reward_as(mdp, reward), mdp.discount, mdp.horizon, mdp.features,
+            _start(mdp, start_dist),
+        )
+    elif use_fast(mdp, backend, causal):
         lay = _fast.layout(mdp)
         buf = _fast.workspace(lay, (mdp.horizon, mdp.n_actions, mdp.n_states), policy_dtype)
         pol, _ = _fast.backward(lay, reward_as(mdp, reward), mdp.discount, mdp.horizon, out=buf)
@@ -263,14 +287,22 @@ def maxent_irl(
     dtype = np.dtype(config.policy_dtype).type
     base = -np.log(union.duplicate_action_counts()) if config.merge_duplicate_actions else None
     base_at_steps = 0.0 if base is None else base[s_idx, a_idx]  # log-prob of the merged choice
-    fast = use_fast(union, config.backend, config.causal)
+    adjoint = _use_adjoint(config.backend, config.causal) and reward_net is None
+    fast = not adjoint and use_fast(union, "fast" if config.backend == "adjoint" else config.backend, config.causal)
     lay = _fast.layout(union) if fast else None
+    alay = _adjoint.layout(union) if adjoint else None
     history: dict[str, list[float]] = {"gap": [], "log_likelihood": []}
     converged, it = False, 0
     expected = np.zeros_like(demo_features)
     for it in range(1, config.max_iter + 1):
         reward, torch_reward = _reward(union, w, reward_net, config.beta, base)
-        if fast:  # as soft_policy + forward_visitation, reusing one policy buffer across iterations
+        if adjoint:  # E phi and the demonstration steps' log pi in one backward pass, no policy stored
+            expected, logp = _adjoint.expected_features(
+                alay, reward_as(union, reward), union.discount, union.horizon, union.features, start,
+                queries=(t_idx, s_idx, a_idx),
+            )
+            step_logp = np.maximum(logp, np.log(1e-300)) - base_at_steps
+        elif fast:  # as soft_policy + forward_visitation, reusing one policy buffer across iterations
             buf = _fast.workspace(lay, (union.horizon, union.n_actions, union.n_states), dtype)
             pol, _ = _fast.backward(lay, reward_as(union, reward), union.discount, union.horizon, out=buf)
             policy = pol.transpose(0, 2, 1)
@@ -278,10 +310,11 @@ def maxent_irl(
         else:
             policy, _ = soft_policy(union, reward, causal=config.causal, dtype=dtype, backend="exact")
             model_counts = forward_visitation(union, policy, start, backend="exact")
-        expected = feature_counts(union, model_counts)
+        if not adjoint:
+            expected = feature_counts(union, model_counts)
+            step_logp = np.log(np.maximum(policy[t_idx, s_idx, a_idx], 1e-300)) - base_at_steps
         gap = demo_features - expected
         history["gap"].append(float(np.max(np.abs(gap))))
-        step_logp = np.log(np.maximum(policy[t_idx, s_idx, a_idx], 1e-300)) - base_at_steps
         history["log_likelihood"].append(float(step_logp.sum() / n_paths.sum()))
         if history["gap"][-1] < config.tol:
             converged = True
