@@ -20,7 +20,11 @@ state-action). Two tables, each measured in one run on one machine:
    per-task scratch, ``<= 1 MB`` per thread, is not traced), then the exact (scipy) path's time in the same
    run, the speed-up, and the relative difference of the expected feature counts of the two paths. One-time
    costs are printed apart: numba's first call (compile, or ``cache=True`` load) above the table, and the
-   layout build per MDP in its own column; neither is in an iteration time.
+   layout build per MDP in its own column; neither is in an iteration time. Then the same iteration on the
+   ``"adjoint"`` backend (:mod:`irl_gym.tabular._adjoint`: one backward pass carrying the expected features,
+   no policy buffer, no forward pass): its best time (``--adjoint-repeat`` tries; 1 above ``S = 1e5``), the
+   ratio ``fast / adjoint`` (> 1: the adjoint is faster), its peak memory (MDP + its layout + traced peak)
+   and the relative difference of its expected feature counts from the exact path's. ``--no-adjoint`` skips it.
 """
 
 from __future__ import annotations
@@ -37,7 +41,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 from crosscheck.peer import DEFAULT_VENV, has_imitation, run_imitation  # noqa: E402
 
-from irl_gym.tabular import _fast, maxent_gradient, occupancy, random_mdp, soft_value_iteration  # noqa: E402
+from irl_gym.tabular import _adjoint, _fast, maxent_gradient, occupancy, random_mdp, soft_value_iteration  # noqa: E402
 
 
 def best_time(fn, repeat: int) -> float:
@@ -94,13 +98,16 @@ def bench_scaling(args, rng) -> None:
         lay = _fast.build_layout(tiny.transitions, tiny.n_actions)
         pol, _ = _fast.backward(lay, np.zeros((1, 50)), 1.0, 3, parallel=parallel)
         _fast.forward(lay, pol, tiny.initial_dist, False, parallel=parallel)
+        _adjoint.expected_features(_adjoint.build_layout(tiny.transitions, tiny.n_actions), np.zeros((1, 50)), 1.0,
+                                   3, tiny.features, tiny.initial_dist, parallel=parallel)
     compile_s = time.perf_counter() - t0
     print(f"\n## One MaxEnt iteration (soft backward + forward + gradient), d={args.features} features")
     print(f"fast backend (numba, {n_threads} threads; '1-thr s': 1 thread). Not in the iteration times: numba's "
           f"first call (compile or cache load) {compile_s:.2f} s; the layout build per MDP ('build s'). "
           f"'first s': the first fast call, paying page faults on its fresh policy buffer (reused after).")
     print(f"{'S':>8} {'nnz':>10} {'fast s':>8} {'1-thr s':>8} {'first s':>8} {'ns/(nnz*H)':>11} {'peak MB':>8} "
-          f"{'MDP MB':>7} {'layout MB':>9} {'build s':>8} {'exact s':>8} {'speed-up':>8} {'rel dE':>8}")
+          f"{'MDP MB':>7} {'layout MB':>9} {'build s':>8} {'exact s':>8} {'speed-up':>8} {'rel dE':>8}"
+          + (f" {'adjoint s':>9} {'fast/adj':>8} {'adj MB':>7} {'adj dE':>8}" if args.adjoint else ""))
     for S in args.sizes:
         mdp = random_mdp(S, args.actions, args.branch, args.horizon, rng, n_features=args.features)
         w = rng.standard_normal(args.features)
@@ -122,22 +129,41 @@ def bench_scaling(args, rng) -> None:
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         peak_mb = (peak - base + mdp_bytes(mdp) + lay.nbytes) / 2**20
+        lay_mb = lay.nbytes / 2**20
         t_fast = best_time(lambda: iteration("fast"), repeat)
         numba.set_num_threads(1)
         t_one = best_time(lambda: iteration("fast"), repeat)
         numba.set_num_threads(n_threads)
         _fast.release(mdp)  # the exact path's own buffers only, from here on
+        del lay
+        gc.collect()
         t1 = time.perf_counter()
         _, e_exact = iteration("exact")
         t_exact = time.perf_counter() - t1
         if S <= 10**4:
             t_exact = min(t_exact, best_time(lambda: iteration("exact"), 3))
         rel = np.abs(e_fast - e_exact).max() / np.abs(e_exact).max()
+        adj = ""
+        if args.adjoint:
+            alay = _adjoint.layout(mdp)
+            tracemalloc.start()
+            base, _ = tracemalloc.get_traced_memory()
+            t0 = time.perf_counter()
+            _, e_adj = iteration("adjoint")
+            t_adj = time.perf_counter() - t0
+            _, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+            adj_mb = (peak - base + mdp_bytes(mdp) + alay.nbytes) / 2**20
+            t_adj = min(t_adj, best_time(lambda: iteration("adjoint"), args.adjoint_repeat if S <= 10**5 else 1))
+            rel_adj = np.abs(e_adj - e_exact).max() / np.abs(e_exact).max()
+            adj = f" {t_adj:>9.3f} {t_fast / t_adj:>7.2f}x {adj_mb:>7.0f} {rel_adj:>8.1e}"
+            _adjoint.release(mdp)
+            del alay
         print(f"{S:>8} {mdp.nnz:>10} {t_fast:>8.3f} {t_one:>8.3f} {first_s:>8.3f} "
               f"{t_fast / (mdp.nnz * args.horizon) * 1e9:>11.2f} {peak_mb:>8.0f} {mdp_bytes(mdp) / 2**20:>7.0f} "
-              f"{lay.nbytes / 2**20:>9.0f} {build_s:>8.2f} {t_exact:>8.3f} {t_exact / t_fast:>7.1f}x {rel:>8.1e}",
+              f"{lay_mb:>9.0f} {build_s:>8.2f} {t_exact:>8.3f} {t_exact / t_fast:>7.1f}x {rel:>8.1e}" + adj,
               flush=True)
-        del mdp, lay
+        del mdp
         gc.collect()
 
 
@@ -152,6 +178,8 @@ def main() -> None:
     parser.add_argument("--features", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeat", type=int, default=3, help="fast-path timing repeats for S > 1e4 (best kept)")
+    parser.add_argument("--adjoint-repeat", type=int, default=3, help="adjoint timing repeats for S <= 1e5")
+    parser.add_argument("--no-adjoint", dest="adjoint", action="store_false", help="skip the adjoint columns")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     if args.imitation_sizes:

@@ -42,6 +42,9 @@ from irl_gym.tabular._fast import HAVE_NUMBA
 LANES = 16
 """Values per gathered row are padded to a multiple of this (16 float32 = one 64-byte line)."""
 
+VALUE_DTYPE = np.float32
+"""Storage of the gathered values between steps."""
+
 CHUNK = 2048
 """States per parallel task."""
 
@@ -283,7 +286,7 @@ def expected_features(
     bufs = lay.scratch.get(key)
     if bufs is None:
         lay.scratch.clear()
-        bufs = lay.scratch[key] = tuple(np.empty((W // LANES, S, LANES), dtype=np.float32) for _ in range(2))
+        bufs = lay.scratch[key] = tuple(np.empty((W // LANES, S, LANES), dtype=VALUE_DTYPE) for _ in range(2))
     X, Xout = bufs
     n_chunks = -(-S // CHUNK)
     sums = np.empty((n_chunks, W))
