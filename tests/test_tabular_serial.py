@@ -61,21 +61,21 @@ def test_discount_override_and_absorbing_states():
     _compare(mdp, rng.normal(size=S))
 
 
-def test_csr_fallback_for_skewed_rows(monkeypatch):
-    """One row with many successors: no padded copy (K * rows > 2 nnz), the backup loops over CSR rows."""
+def test_rows_of_many_lengths():
+    """Skewed rows (one dense row, one-successor rows, and everything between): one group per length."""
     rng = np.random.default_rng(2)
     S, A = 60, 2
     T = np.zeros((S, A, S))
-    T[np.arange(S), :, rng.integers(0, S, size=S)] = 1.0
-    T[0, 0] = rng.dirichlet(np.ones(S))
+    for s in range(S):
+        for a in range(A):
+            k = 1 + (s * A + a) % 13 if s else S
+            T[s, a, rng.choice(S, size=k, replace=False)] = rng.dirichlet(np.ones(k))
     mdp = FiniteMDP.from_dense(T, np.eye(S)[3], 9)
-    assert _serial.layout(mdp).K == 0
+    lay = _serial.layout(mdp)
+    assert lay.group_len.tolist() == list(range(1, 14)) + [S]
+    assert lay.group_entry[-1] == mdp.nnz and sorted(lay.rows.tolist()) == list(range(S * A))
     _compare(mdp, rng.normal(size=(S, A)))
-    # and the padded copy on the same MDP, allowed any padding
-    monkeypatch.setattr(_serial, "ELL_MAX_PAD", 1e9)
-    mdp2 = mdp.replace()
-    assert _serial.layout(mdp2).K == S
-    _compare(mdp2, rng.normal(size=S))
+    _compare(mdp, rng.normal(size=S), discount=0.7)
 
 
 def test_occupancy_of_other_policies():

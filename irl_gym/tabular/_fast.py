@@ -2,7 +2,9 @@
 
 Used by :func:`~irl_gym.tabular.planning.soft_policy`, :func:`~irl_gym.tabular.planning.forward_visitation`,
 :func:`~irl_gym.tabular.maxent.maxent_gradient` and :func:`~irl_gym.tabular.maxent.maxent_irl` with
-``backend="fast"`` (or ``"auto"`` on large MDPs). It computes the same MCE recursions as the exact path, with
+``backend="fast"`` (or ``"auto"`` on large MDPs). (:mod:`irl_gym.tabular._adjoint` is the backward-only
+alternative for gradients: it gathers ``d + 1`` values per successor instead of one and is slower on large
+random MDPs on this hardware, see its docstring.) It computes the same MCE recursions as the exact path, with
 these differences:
 
 * transition probabilities are stored as **float32** (relative rounding ``<= 6e-8`` per entry); ``Q``, ``V``,

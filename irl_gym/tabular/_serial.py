@@ -13,8 +13,9 @@ recursions, in the same float64 arithmetic, in one compiled call each:
 * the occupancy ``D[t+1] = T^T (D[t] pi[t])`` is a gather over a transposed copy whose sums run in the
   order of scipy's scatter, so for the same policy ``D`` is bit-for-bit the scipy path's.
 
-Backups in the order above run on a padded (ELL) copy of the rows, so that they vectorise; both copies are
-built once per MDP and cached with it (:func:`layout`; ``~(12 K A S + 12 nnz)`` bytes, ``K`` the longest row).
+Backups in the order above run on a copy of the rows grouped by length (so that they vectorise without
+padding); it and the transposed copy are built once per MDP and cached with it (:func:`layout`;
+``~(24 nnz + 4 A S + 8 S)`` bytes).
 No fast-math in the backups and the occupancy (no fused multiply-adds, no reassociation). ``exp`` is the polynomial
 :func:`irl_gym.tabular._fast._exp_neg` (relative error ``< 1e-15`` on ``[-700, 0]``, and vectorisable, which
 libm's ``exp`` is not in numba); arguments below ``-700`` give ``~1e-304`` instead of numpy's ``0`` or
@@ -35,8 +36,6 @@ from irl_gym.tabular._fast import HAVE_NUMBA
 
 _LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
-ELL_MAX_PAD = 2.0
-"""The backward pass uses the padded (ELL) copy when ``K * A * S <= ELL_MAX_PAD * nnz`` (``K``: the longest row)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,18 +43,23 @@ class SerialLayout:
     """Copies of an MDP's transitions for the serial kernels (built once per MDP, cached with it).
 
     Attributes:
-        K: the longest row (``0``: no ELL copy, the backward pass loops over the CSR rows).
-        ell_idx, ell_dat: ``(K, A*S)`` int32 successor / float64 probability of each row's ``k``-th entry, in CSR
-            order, padded with ``(0, 0.0)``: fixed-length rows, so the backup vectorises (adding ``0.0 * V[0]``
-            leaves each row's sum bit-for-bit unchanged).
+        group_len, group_rows, group_entry: the rows grouped by their length ``L`` (one group per distinct
+            length, rows ascending within a group): group ``g`` holds rows ``rows[group_rows[g]:group_rows[g+1]]``
+            and their entries from ``group_entry[g]`` on, *entry-major* (``k``-th entry of the group's ``i``-th
+            row at ``group_entry[g] + k * n_g + i``), in each row's CSR order. A group's backups are then ``L``
+            fixed-length vectorised sweeps, with no padding and each row's sum in CSR order.
+        rows: ``(A*S,)`` int32 row ids in group order; idx, dat: ``(nnz,)`` int32 successors, float64 probabilities.
         tptr, tsrc, tdat: ``T^T`` as CSR (rows: successors; each row's entries in ascending source row
             ``a*S + s``): the occupancy step is a gather whose sums run in the order of scipy's scatter
             (``csc_matvec`` on ``T.T``), so ``D`` comes out bit-for-bit as on the scipy path for the same policy.
     """
 
-    K: int
-    ell_idx: np.ndarray
-    ell_dat: np.ndarray
+    group_len: np.ndarray
+    group_rows: np.ndarray
+    group_entry: np.ndarray
+    rows: np.ndarray
+    idx: np.ndarray
+    dat: np.ndarray
     tptr: np.ndarray
     tsrc: np.ndarray
     tdat: np.ndarray
@@ -63,23 +67,24 @@ class SerialLayout:
 
 def build_layout(T) -> SerialLayout:
     """The :class:`SerialLayout` of an action-major ``(A*S, S)`` CSR."""
-    lens = np.diff(T.indptr)
+    lens = np.diff(T.indptr).astype(np.int64)
     n_rows = T.shape[0]
-    K = int(lens.max()) if n_rows else 0
-    if K and K * n_rows <= ELL_MAX_PAD * max(T.nnz, 1):
-        idx = np.zeros((K, n_rows), dtype=np.int32)
-        dat = np.zeros((K, n_rows))
-        rows = np.repeat(np.arange(n_rows), lens)
-        pos = np.arange(T.nnz) - np.repeat(T.indptr[:-1].astype(np.int64), lens)
-        idx[pos, rows] = T.indices
-        dat[pos, rows] = T.data
-    else:
-        K, idx, dat = 0, np.zeros((0, 0), dtype=np.int32), np.zeros((0, 0))
+    rows = np.argsort(lens, kind="stable")
+    group_len, counts = np.unique(lens[rows], return_counts=True)
+    group_rows = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    group_entry = np.concatenate([[0], np.cumsum(counts * group_len)]).astype(np.int64)
+    # for each group: position of entry k of its i-th row in the CSR arrays, laid out [k, i]
+    src = np.empty(T.nnz, dtype=np.int64)
+    starts = T.indptr[:-1].astype(np.int64)
+    for g, L in enumerate(group_len):
+        r = rows[group_rows[g]: group_rows[g + 1]]
+        src[group_entry[g]: group_entry[g + 1]] = (starts[r][None, :] + np.arange(L)[:, None]).ravel()
+    ind = np.int32 if n_rows < 2**31 else np.int64
     Tt = T.T.tocsr()
     Tt.has_sorted_indices = False
     Tt.sort_indices()  # sources ascending within each successor's row
-    ind = np.int32 if n_rows < 2**31 else np.int64
-    return SerialLayout(K, idx, dat, Tt.indptr.astype(np.int64), Tt.indices.astype(ind), Tt.data)
+    return SerialLayout(group_len, group_rows, group_entry, rows.astype(ind), T.indices[src].astype(ind),
+                        T.data[src], Tt.indptr.astype(np.int64), Tt.indices.astype(ind), Tt.data)
 
 
 def layout(mdp) -> SerialLayout:
@@ -98,31 +103,29 @@ if HAVE_NUMBA:
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", nogil=True)
 
     @njit(**_OPTS)
-    def _backup_csr(indptr, indices, data, vn, q):
-        """``q[r] = sum_e T[r, e] vn[e]`` over the CSR rows (each row's entries in order)."""
-        for r in range(q.shape[0]):
-            acc = 0.0
-            for e in range(indptr[r], indptr[r + 1]):
-                acc += data[e] * vn[indices[e]]
-            q[r] = acc
+    def _backup(group_len, group_rows, group_entry, rows, idx, dat, vn, q, tmp):
+        """``q[r] = sum_e T[r, e] vn[succ_e]`` for every row, group by group (each row's sum in CSR order)."""
+        for g in range(group_len.shape[0]):
+            L = group_len[g]
+            r0 = group_rows[g]
+            n = group_rows[g + 1] - r0
+            e0 = group_entry[g]
+            for i in range(n):
+                tmp[i] = 0.0
+            for k in range(L):
+                base = e0 + k * n
+                for i in range(n):
+                    tmp[i] += dat[base + i] * vn[idx[base + i]]
+            for i in range(n):
+                q[rows[r0 + i]] = tmp[i]
 
     @njit(**_OPTS)
-    def _backup_ell(idx, dat, vn, q):
-        """As :func:`_backup_csr` on the padded copy (same sums, in the same order)."""
-        n = q.shape[0]
-        for r in range(n):
-            q[r] = 0.0
-        for k in range(idx.shape[0]):
-            ik, dk = idx[k], dat[k]
-            for r in range(n):
-                q[r] += dk[r] * vn[ik[r]]
-
-    @njit(**_OPTS)
-    def _soft_vi(indptr, indices, data, ell_idx, ell_dat, R, rstride, g, V, Q, pol):
+    def _soft_vi(group_len, group_rows, group_entry, rows, idx, dat, R, rstride, g, V, Q, pol):
         """Fill ``V (H, S)``, ``Q (H, A, S)``, ``pol (H, A, S)`` (action-major) for reward ``R (1 or A, S)``."""
         H, A, S = Q.shape
         m = np.empty(S)
         z = np.empty(S)
+        tmp = np.empty(A * S)
         for t in range(H - 1, -1, -1):
             q = Q[t]
             qf = q.reshape(A * S)
@@ -131,10 +134,7 @@ if HAVE_NUMBA:
                     for s in range(S):
                         q[a, s] = R[a * rstride, s]
             else:
-                if ell_idx.shape[0] > 0:
-                    _backup_ell(ell_idx, ell_dat, V[t + 1], qf)
-                else:
-                    _backup_csr(indptr, indices, data, V[t + 1], qf)
+                _backup(group_len, group_rows, group_entry, rows, idx, dat, V[t + 1], qf, tmp)
                 if g != 1.0:
                     for r in range(A * S):
                         qf[r] *= g
@@ -214,8 +214,8 @@ def soft_value_iteration(mdp, R: np.ndarray, g: float) -> tuple[np.ndarray, np.n
     Q = buf[H * S: H * S * (1 + A)].reshape(H, A, S)
     pol = buf[H * S * (1 + A):].reshape(H, A, S)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    _soft_vi(T.indptr, T.indices, T.data, lay.ell_idx, lay.ell_dat, R, 0 if R.shape[0] == 1 else 1, float(g),
-             V, Q, pol)
+    _soft_vi(lay.group_len, lay.group_rows, lay.group_entry, lay.rows, lay.idx, lay.dat, R,
+             0 if R.shape[0] == 1 else 1, float(g), V, Q, pol)
     return V, Q, pol
 
 

@@ -6,7 +6,8 @@ Its log-likelihood gradient (eq. 13.13) is
     grad_w log p(xi_D | w) = -beta * [phi_D - E_{p(xi|w)} phi(xi)],
 
 where ``E_{p(xi|w)} phi`` is computed exactly: a soft backward pass (:func:`~irl_gym.tabular.planning.soft_policy`)
-and a forward occupancy pass from the demonstrations' start states. ``causal=True`` (default) is MCE IRL
+and a forward occupancy pass from the demonstrations' start states (or, with ``backend="adjoint"``, one
+backward pass that carries the expected features still to come, :mod:`irl_gym.tabular._adjoint`). ``causal=True`` (default) is MCE IRL
 (Ziebart 2010; imitation's ``MCEIRL``), ``causal=False`` the trajectory-level MaxEnt of 2008; they coincide on
 deterministic MDPs.
 

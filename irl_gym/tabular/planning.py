@@ -14,8 +14,11 @@ The recursions are imitation 1.0.1's (``mce_partition_fh``, ``mce_occupancy_meas
 ``Q[H-1] = R``, ``Q[t] = R + discount * T V[t+1]``, ``V[t] = logsumexp_a Q[t]``, ``pi = exp(Q - V)``;
 ``D[0] = initial_dist``, ``D[t+1] = sum_{s,a} D[t, s] pi[t, s, a] T[s, a, :]``.
 
-**Backends.** :func:`soft_value_iteration`, :func:`occupancy` and the hard planners are always exact float64
-(scipy sparse products). :func:`soft_policy`, :func:`forward_visitation` and :func:`soft_visitation` (and so
+**Engines and backends.** :func:`soft_value_iteration` and :func:`occupancy` are always exact float64; their
+``engine`` is ``"numba"`` (one serial compiled call on cached copies of the transitions,
+:mod:`irl_gym.tabular._serial`; the default ``"auto"`` picks it when numba is importable and the backup is
+causal) or ``"scipy"`` (per-step sparse products: the reference and the fallback; the two agree to ~1e-13).
+The hard planners use scipy. :func:`soft_policy`, :func:`forward_visitation` and :func:`soft_visitation` (and so
 :func:`irl_gym.tabular.maxent_gradient` / :func:`~irl_gym.tabular.maxent_irl`) take ``backend``:
 ``"exact"`` (that path), ``"fast"`` (fused numba kernels, :mod:`irl_gym.tabular._fast`: float32 transition
 probabilities, float64 accumulation; expected counts agree to ~1e-7 relative) or ``"auto"`` (the default:
