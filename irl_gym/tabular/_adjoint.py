@@ -23,11 +23,20 @@ the gathered values stored centred (minus the previous step's mean, so float32 r
 
 Layout: the rows are visited state-major (``s * A + a``), in CSR order, so each state's ``A`` backups and its
 softmax happen together and the output row is written once; the successors are gathered in CSR order (random
-access on a random MDP). On this kind of machine that is the fastest form while the ``(S, W)`` array stays in
-cache (``S <~ 1e5``); beyond, each gathered successor costs a cache-line miss and the panel-blocked two-pass
-kernels of :mod:`irl_gym.tabular._fast` (which gather one float32 per successor, in ascending order) are faster
-(``scripts/bench_tabular.py`` prints both). :func:`log_policy_at` evaluates ``log pi_t(a|s)`` at given steps
-during the same sweep (the log-likelihood of demonstrations) without storing the policy.
+access on a random MDP). The ``queries=`` of :func:`expected_features`
+evaluate ``log pi_t(a|s)`` at given steps during the same sweep (the demonstrations' log-likelihood) without
+storing the policy.
+
+**Measured cost** (``scripts/bench_tabular.py``, random MDP ``A = 5, H = 50``, ``d = 8``, 2-core VM under load
+~2.5-3): one iteration runs at 0.08-0.3x the speed of the panel-blocked two-pass kernels of
+:mod:`irl_gym.tabular._fast` (``S = 1e3``: 12 vs 2 ms; ``1e5``: 2.5 vs 0.33 s; ``1e6``: 48 vs 3.8 s) with about
+a third of their memory at ``S = 1e6`` (540 MB vs 1.59 GB) and expected features a little closer to the exact
+ones (3e-9 vs 3e-8 relative). Per successor it gathers and accumulates ``d + 1`` values instead of one: ~16
+scalar fused multiply-adds (numba does not turn the 16 accumulators into SIMD), and beyond ``S ~ 1e5`` each
+successor is a cache-line miss in a 64 MB array (a microbenchmark of the same gather with the entries sorted by
+successor in panels of 8192 rows measured ~25 ns per entry at ``S = 1e6``, ~18 s per iteration: the lines
+are still distinct), where the two-pass kernels stream one float32 per successor in ascending order. Hence
+``backend="adjoint"`` is opt-in: for MDPs whose ``(H, S, A)`` policy buffer would not fit in memory.
 """
 
 from __future__ import annotations

@@ -19,14 +19,14 @@ padding); it and the transposed copy are built once per MDP and cached with it (
 No fast-math in the backups and the occupancy (no fused multiply-adds, no reassociation). ``exp`` is the polynomial
 :func:`irl_gym.tabular._fast._exp_neg` (relative error ``< 1e-15`` on ``[-700, 0]``, and vectorisable, which
 libm's ``exp`` is not in numba); arguments below ``-700`` give ``~1e-304`` instead of numpy's ``0`` or
-subnormal, i.e. absolute differences ``< 1e-300``. ``log`` is libm's. The tests check V, Q, policy and D
+subnormal, i.e. absolute differences ``< 1e-300``; ``log`` the polynomial :func:`~irl_gym.tabular._fast._log_pos`
+(absolute error ``~1e-15``, vectorisable: 6 % faster than libm here). The tests check V, Q, policy and D
 against the scipy path to ``1e-10`` (measured ~1e-13); the scipy path stays the reference and the
 fallback without numba, for ``causal=False`` and via ``engine="scipy"``.
 """
 
 from __future__ import annotations
 
-import math
 import weakref
 from dataclasses import dataclass
 
@@ -98,7 +98,7 @@ def layout(mdp) -> SerialLayout:
 if HAVE_NUMBA:
     from numba import njit
 
-    from irl_gym.tabular._fast import _exp_neg
+    from irl_gym.tabular._fast import _exp_neg, _log_pos
 
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", nogil=True)
 
@@ -152,7 +152,8 @@ if HAVE_NUMBA:
     @njit(cache=True, boundscheck=False, error_model="numpy", nogil=True, fastmath={"contract"})
     def _softmax(q, m, z, p, v):
         """``p = exp(q - m) / z``, ``v = log z + m`` with ``z = sum_a exp(q - m)`` (the only fused multiply-adds
-        are inside the polynomial ``exp``: no other arithmetic here to contract); ``z`` is left as ``1 / z``."""
+        are inside the polynomial ``exp`` and ``log``: no other arithmetic here to contract); ``z`` is left as
+        ``1 / z``."""
         A, S = q.shape
         for s in range(S):
             z[s] = 0.0
@@ -162,7 +163,7 @@ if HAVE_NUMBA:
                 p[a, s] = e
                 z[s] += e
         for s in range(S):
-            v[s] = math.log(z[s]) + m[s]
+            v[s] = _log_pos(z[s]) + m[s]
             z[s] = 1.0 / z[s]
         for a in range(A):
             for s in range(S):

@@ -78,8 +78,9 @@ class MaxEntConfig:
             expected feature counts move by ~1e-7 relative; ``"auto"`` picks it for MDPs with ``>= 2**20``
             transitions). ``"adjoint"`` (linear variant; the neural one needs per-state counts and runs
             ``"fast"``): the same float32 numerics in one backward pass that carries the expected future features
-            instead of storing the policy (:mod:`irl_gym.tabular._adjoint`; no ``(H, S, A)`` buffer, but slower on
-            large random MDPs, see ``scripts/bench_tabular.py``).
+            instead of storing the policy (:mod:`irl_gym.tabular._adjoint`; no ``(H, S, A)`` buffer, about a third
+            of the memory at ``S = 1e6``, but 3-12x slower on the random benchmark MDPs, see
+            ``scripts/bench_tabular.py``).
     """
 
     beta: float = 1.0
