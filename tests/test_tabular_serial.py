@@ -71,9 +71,9 @@ def test_rows_of_many_lengths():
             k = 1 + (s * A + a) % 13 if s else S
             T[s, a, rng.choice(S, size=k, replace=False)] = rng.dirichlet(np.ones(k))
     mdp = FiniteMDP.from_dense(T, np.eye(S)[3], 9)
-    lay = _serial.layout(mdp)
-    assert lay.group_len.tolist() == list(range(1, 14)) + [S]
-    assert lay.group_entry[-1] == mdp.nnz and sorted(lay.rows.tolist()) == list(range(S * A))
+    back = _serial.layout(mdp).back
+    assert back.group_len.tolist() == list(range(1, 14)) + [S]
+    assert back.group_entry[-1] == mdp.nnz and sorted(back.rows.tolist()) == list(range(S * A))
     _compare(mdp, rng.normal(size=(S, A)))
     _compare(mdp, rng.normal(size=S), discount=0.7)
 

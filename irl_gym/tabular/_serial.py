@@ -13,9 +13,9 @@ recursions, in the same float64 arithmetic, in one compiled call each:
 * the occupancy ``D[t+1] = T^T (D[t] pi[t])`` is a gather over a transposed copy whose sums run in the
   order of scipy's scatter, so for the same policy ``D`` is bit-for-bit the scipy path's.
 
-Backups in the order above run on a copy of the rows grouped by length (so that they vectorise without
-padding); it and the transposed copy are built once per MDP and cached with it (:func:`layout`;
-``~(24 nnz + 4 A S + 8 S)`` bytes).
+Both products run on copies of the matrix (``T``, ``T^T``) with the rows grouped by length (:class:`Grouped`),
+so that they vectorise without padding and keep each row's order; the copies are built once per MDP and
+cached with it (:func:`layout`; ``~(24 nnz + 4 A S + 4 S)`` bytes).
 No fast-math in the backups and the occupancy (no fused multiply-adds, no reassociation). ``exp`` is the polynomial
 :func:`irl_gym.tabular._fast._exp_neg` (relative error ``< 1e-15`` on ``[-700, 0]``, and vectorisable, which
 libm's ``exp`` is not in numba); arguments below ``-700`` give ``~1e-304`` instead of numpy's ``0`` or
@@ -39,19 +39,17 @@ _LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True, eq=False)
-class SerialLayout:
-    """Copies of an MDP's transitions for the serial kernels (built once per MDP, cached with it).
+class Grouped:
+    """A CSR matrix's rows grouped by their length ``L`` (one group per distinct length, rows ascending within).
+
+    Group ``g`` holds rows ``rows[group_rows[g]:group_rows[g+1]]`` and their entries from ``group_entry[g]`` on,
+    *entry-major*: the ``k``-th entry of the group's ``i``-th row at ``group_entry[g] + k * n_g + i``, each row's
+    entries in CSR order. A product ``y = M x`` is then ``L`` fixed-length, vectorised sweeps per group, with no
+    padding and each row's sum in CSR order (so bit-for-bit a sequential CSR product).
 
     Attributes:
-        group_len, group_rows, group_entry: the rows grouped by their length ``L`` (one group per distinct
-            length, rows ascending within a group): group ``g`` holds rows ``rows[group_rows[g]:group_rows[g+1]]``
-            and their entries from ``group_entry[g]`` on, *entry-major* (``k``-th entry of the group's ``i``-th
-            row at ``group_entry[g] + k * n_g + i``), in each row's CSR order. A group's backups are then ``L``
-            fixed-length vectorised sweeps, with no padding and each row's sum in CSR order.
-        rows: ``(A*S,)`` int32 row ids in group order; idx, dat: ``(nnz,)`` int32 successors, float64 probabilities.
-        tptr, tsrc, tdat: ``T^T`` as CSR (rows: successors; each row's entries in ascending source row
-            ``a*S + s``): the occupancy step is a gather whose sums run in the order of scipy's scatter
-            (``csc_matvec`` on ``T.T``), so ``D`` comes out bit-for-bit as on the scipy path for the same policy.
+        group_len, group_rows, group_entry: int64 ``(G,)``, ``(G + 1,)``, ``(G + 1,)``.
+        rows: int32 row ids in group order; idx, dat: ``(nnz,)`` int32 columns and float64 values.
     """
 
     group_len: np.ndarray
@@ -60,31 +58,50 @@ class SerialLayout:
     rows: np.ndarray
     idx: np.ndarray
     dat: np.ndarray
-    tptr: np.ndarray
-    tsrc: np.ndarray
-    tdat: np.ndarray
+
+    @property
+    def arrays(self) -> tuple:
+        return self.group_len, self.group_rows, self.group_entry, self.rows, self.idx, self.dat
+
+
+def group_rows(M) -> Grouped:
+    """:class:`Grouped` copy of a CSR matrix (sorted indices not required: each row keeps its stored order)."""
+    lens = np.diff(M.indptr).astype(np.int64)
+    rows = np.argsort(lens, kind="stable")
+    group_len, counts = np.unique(lens[rows], return_counts=True)
+    g_rows = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    g_entry = np.concatenate([[0], np.cumsum(counts * group_len)]).astype(np.int64)
+    src = np.empty(M.nnz, dtype=np.int64)  # CSR position of each entry of the grouped copy
+    starts = M.indptr[:-1].astype(np.int64)
+    for g, L in enumerate(group_len):
+        r = rows[g_rows[g]: g_rows[g + 1]]
+        src[g_entry[g]: g_entry[g + 1]] = (starts[r][None, :] + np.arange(L)[:, None]).ravel()
+    ind = np.int32 if max(M.shape) < 2**31 else np.int64
+    return Grouped(group_len.astype(np.int64), g_rows, g_entry, rows.astype(ind), M.indices[src].astype(ind),
+                   np.ascontiguousarray(M.data[src], dtype=np.float64))
+
+
+@dataclass(frozen=True, eq=False)
+class SerialLayout:
+    """Copies of an MDP's transitions for the serial kernels (built once per MDP, cached with it).
+
+    Attributes:
+        back: :class:`Grouped` ``T`` (rows ``a*S + s``) for the backups.
+        fwd: :class:`Grouped` ``T^T`` (rows: successors; each row's entries in ascending source row ``a*S + s``):
+            the occupancy step is a gather whose sums run in the order of scipy's scatter (``csc_matvec`` on
+            ``T.T``), so ``D`` comes out bit-for-bit as on the scipy path for the same policy.
+    """
+
+    back: Grouped
+    fwd: Grouped
 
 
 def build_layout(T) -> SerialLayout:
     """The :class:`SerialLayout` of an action-major ``(A*S, S)`` CSR."""
-    lens = np.diff(T.indptr).astype(np.int64)
-    n_rows = T.shape[0]
-    rows = np.argsort(lens, kind="stable")
-    group_len, counts = np.unique(lens[rows], return_counts=True)
-    group_rows = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-    group_entry = np.concatenate([[0], np.cumsum(counts * group_len)]).astype(np.int64)
-    # for each group: position of entry k of its i-th row in the CSR arrays, laid out [k, i]
-    src = np.empty(T.nnz, dtype=np.int64)
-    starts = T.indptr[:-1].astype(np.int64)
-    for g, L in enumerate(group_len):
-        r = rows[group_rows[g]: group_rows[g + 1]]
-        src[group_entry[g]: group_entry[g + 1]] = (starts[r][None, :] + np.arange(L)[:, None]).ravel()
-    ind = np.int32 if n_rows < 2**31 else np.int64
     Tt = T.T.tocsr()
     Tt.has_sorted_indices = False
     Tt.sort_indices()  # sources ascending within each successor's row
-    return SerialLayout(group_len, group_rows, group_entry, rows.astype(ind), T.indices[src].astype(ind),
-                        T.data[src], Tt.indptr.astype(np.int64), Tt.indices.astype(ind), Tt.data)
+    return SerialLayout(group_rows(T), group_rows(Tt))
 
 
 def layout(mdp) -> SerialLayout:
@@ -103,8 +120,9 @@ if HAVE_NUMBA:
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", nogil=True)
 
     @njit(**_OPTS)
-    def _backup(group_len, group_rows, group_entry, rows, idx, dat, vn, q, tmp):
-        """``q[r] = sum_e T[r, e] vn[succ_e]`` for every row, group by group (each row's sum in CSR order)."""
+    def _product(group_len, group_rows, group_entry, rows, idx, dat, vn, q, tmp):
+        """``q = M vn`` for a :class:`Grouped` ``M``, group by group (each row's sum in CSR order); ``tmp``: scratch
+        of at least the largest group's row count."""
         for g in range(group_len.shape[0]):
             L = group_len[g]
             r0 = group_rows[g]
@@ -121,7 +139,8 @@ if HAVE_NUMBA:
 
     @njit(**_OPTS)
     def _soft_vi(group_len, group_rows, group_entry, rows, idx, dat, R, rstride, g, V, Q, pol):
-        """Fill ``V (H, S)``, ``Q (H, A, S)``, ``pol (H, A, S)`` (action-major) for reward ``R (1 or A, S)``."""
+        """Fill ``V (H, S)``, ``Q (H, A, S)``, ``pol (H, A, S)`` (action-major) for reward ``R (1 or A, S)``;
+        the first six arguments: the :class:`Grouped` ``T``."""
         H, A, S = Q.shape
         m = np.empty(S)
         z = np.empty(S)
@@ -134,7 +153,7 @@ if HAVE_NUMBA:
                     for s in range(S):
                         q[a, s] = R[a * rstride, s]
             else:
-                _backup(group_len, group_rows, group_entry, rows, idx, dat, V[t + 1], qf, tmp)
+                _product(group_len, group_rows, group_entry, rows, idx, dat, V[t + 1], qf, tmp)
                 if g != 1.0:
                     for r in range(A * S):
                         qf[r] *= g
@@ -170,36 +189,30 @@ if HAVE_NUMBA:
                 p[a, s] = p[a, s] * z[s]
 
     @njit(**_OPTS)
-    def _push(tptr, tsrc, tdat, x, dn):
-        """``dn = T^T x`` as a gather over the rows of ``T^T``, each row's sum in ascending source order."""
-        for i in range(dn.shape[0]):
-            acc = 0.0
-            for e in range(tptr[i], tptr[i + 1]):
-                acc += tdat[e] * x[tsrc[e]]
-            dn[i] = acc
-
-    @njit(**_OPTS)
-    def _occupancy(tptr, tsrc, tdat, pol, D):
-        """``D[t+1] = T^T (D[t] pi[t])`` for ``pol (H, A, S)`` (action-major), ``D (H+1, S)`` with ``D[0]`` set."""
+    def _occupancy(group_len, group_rows, group_entry, rows, idx, dat, pol, D):
+        """``D[t+1] = T^T (D[t] pi[t])`` for ``pol (H, A, S)`` (action-major), ``D (H+1, S)`` with ``D[0]`` set;
+        the first six arguments: the :class:`Grouped` ``T^T``."""
         H, A, S = pol.shape
         x = np.empty(A * S)
+        tmp = np.empty(S)
         for t in range(H):
             d, p = D[t], pol[t]
             for a in range(A):
                 for s in range(S):
                     x[a * S + s] = d[s] * p[a, s]
-            _push(tptr, tsrc, tdat, x, D[t + 1])
+            _product(group_len, group_rows, group_entry, rows, idx, dat, x, D[t + 1], tmp)
 
     @njit(**_OPTS)
-    def _occupancy_greedy(tptr, tsrc, tdat, act, A, D):
+    def _occupancy_greedy(group_len, group_rows, group_entry, rows, idx, dat, act, A, D):
         """As :func:`_occupancy` for an ``(H, S)`` int policy (one action per state)."""
         H, S = act.shape
         x = np.zeros(A * S)
+        tmp = np.empty(S)
         for t in range(H):
             d = D[t]
             for s in range(S):
                 x[act[t, s] * S + s] = d[s]
-            _push(tptr, tsrc, tdat, x, D[t + 1])
+            _product(group_len, group_rows, group_entry, rows, idx, dat, x, D[t + 1], tmp)
             for s in range(S):
                 x[act[t, s] * S + s] = 0.0
 
@@ -215,8 +228,7 @@ def soft_value_iteration(mdp, R: np.ndarray, g: float) -> tuple[np.ndarray, np.n
     Q = buf[H * S: H * S * (1 + A)].reshape(H, A, S)
     pol = buf[H * S * (1 + A):].reshape(H, A, S)
     R = np.ascontiguousarray(R, dtype=np.float64)
-    _soft_vi(lay.group_len, lay.group_rows, lay.group_entry, lay.rows, lay.idx, lay.dat, R,
-             0 if R.shape[0] == 1 else 1, float(g), V, Q, pol)
+    _soft_vi(*lay.back.arrays, R, 0 if R.shape[0] == 1 else 1, float(g), V, Q, pol)
     return V, Q, pol
 
 
@@ -226,7 +238,7 @@ def occupancy(mdp, pol_as: np.ndarray, start: np.ndarray) -> np.ndarray:
     D = np.empty((pol_as.shape[0] + 1, mdp.n_states))
     D[0] = start
     if pol_as.ndim == 3:
-        _occupancy(lay.tptr, lay.tsrc, lay.tdat, pol_as, D)
+        _occupancy(*lay.fwd.arrays, pol_as, D)
     else:
-        _occupancy_greedy(lay.tptr, lay.tsrc, lay.tdat, pol_as, mdp.n_actions, D)
+        _occupancy_greedy(*lay.fwd.arrays, pol_as, mdp.n_actions, D)
     return D
