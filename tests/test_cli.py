@@ -70,6 +70,15 @@ def test_record_metrics_learn_pipeline(tmp_path):
     reward = load_reward(tmp_path / "r.npz")
     assert reward.feature_map["kind"] == "highway"
     assert json.loads((tmp_path / "r.json").read_text())["algo"] == "mmp"
+    assert reward.crash_reward is not None  # crashes infeasible by default: the file carries the crash value
+    res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "s.npz"), "--candidates", "4", "--rounds", "0",
+                              "--no-cache", "--features", "highway_style", "--crash", "absorbing"])
+    assert res.exit_code == 0, res.output
+    style = load_reward(tmp_path / "s.npz")
+    assert style.feature_map["kind"] == "highway_style" and "headway_1" in style.feature_names and style.crash_reward is None
+    for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes")):
+        res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
+        assert res.exit_code != 0 and value in res.output
 
 
 def test_cioc_record_and_learn(tmp_path):

@@ -2,16 +2,19 @@
 
 The pipeline, for demonstrations recorded with a feature map (e.g. ``irl-gym record``):
 
-1. replay every demo from its reset seed (checking the replay reproduces the recorded features);
+1. replay every demo from its reset seed with the feature map to learn over (``LearnConfig.features``,
+   default the recorded one; then the replay is checked to reproduce the recorded features);
 2. roll out a library of proposal controllers from each demo's start state (style experts with varied
    parameters, randomised drivers, perturbed replays of the demo's actions, random actions), cached on
    disk by (env config, seed, controller, feature map, horizon) and run in worker processes;
-3. fit the cost (MaxEnt: L-BFGS on the convex likelihood; MMP: subgradient eq. 13.10);
+3. fit the cost (MaxEnt: L-BFGS on the convex likelihood; MMP: subgradient eq. 13.10) over each demo's
+   support — with ``crash="infeasible"`` (default) its crash-free candidates only;
 4. for ``rounds`` rounds, plan from each demo's start under the current cost (MMP: loss-augmented) with
    beam search, add the plans to the candidate sets and refit (constraint generation).
 
-The result is a :class:`irl_gym.rewards.LinearReward` with reward = -cost, over the demos' feature map,
-ready for :class:`wrappers.LearnedReward`.
+The result is a :class:`irl_gym.rewards.LinearReward` with reward = -cost, over the learned feature map,
+ready for :class:`wrappers.LearnedReward`; with crashes infeasible it carries a ``crash_reward``
+(:func:`crash_reward_of`) for ``LearnedReward(terminal="infeasible")``.
 """
 
 from __future__ import annotations
