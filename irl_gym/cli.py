@@ -127,7 +127,7 @@ def learn(
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
     seed: int = typer.Option(0, help="Seed of the proposal library."),
-    features: str = typer.Option("recorded", help="Feature map to learn over: recorded (the demos' own) or a registered kind, e.g. highway_style (highway features plus speed and headway bumps; the demos are replayed with it)."),
+    features: str = typer.Option("auto", help="Feature map to learn over: auto (highway_style for demos recorded with the highway map, else the recorded one), recorded (the demos' own) or a registered kind, e.g. highway_style (highway features plus speed and headway bumps; the demos are replayed with it)."),
     crash: str = typer.Option("infeasible", help="Crashes: infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the stopped crash state)."),
 ):
     """Learn a reward from demonstrations (trajectory-level MaxEnt or MMP over candidate sets, or CIOC on
@@ -147,6 +147,9 @@ def learn(
     from irl_gym.trajectory.rollout import default_cache_dir
 
     d = demos.load(demos_dir)
+    if features == "auto":
+        recorded = (d.feature_map_config or {}).get("kind")
+        features = "highway_style" if recorded == "highway" else "recorded"
     cache = None if no_cache else str(cache_dir or default_cache_dir())
     try:
         cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,

@@ -66,16 +66,17 @@ def test_record_metrics_learn_pipeline(tmp_path):
     res = runner.invoke(app, ["learn", str(out), "--algo", "mmp", "--out", str(tmp_path / "r.npz"),
                               "--candidates", "4", "--rounds", "0", "--no-cache"])
     assert res.exit_code == 0, res.output
-    assert "front_closeness" in res.output and "training curve" in res.output
+    assert "front_closeness" in res.output and "training curve" in res.output, res.output
     reward = load_reward(tmp_path / "r.npz")
-    assert reward.feature_map["kind"] == "highway"
+    assert reward.feature_map["kind"] == "highway_style"  # --features auto: the style map for highway demos
     assert json.loads((tmp_path / "r.json").read_text())["algo"] == "mmp"
     assert reward.crash_reward is not None  # crashes infeasible by default: the file carries the crash value
     res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "s.npz"), "--candidates", "4", "--rounds", "0",
-                              "--no-cache", "--features", "highway_style", "--crash", "absorbing"])
+                              "--no-cache", "--features", "recorded", "--crash", "absorbing"])
     assert res.exit_code == 0, res.output
-    style = load_reward(tmp_path / "s.npz")
-    assert style.feature_map["kind"] == "highway_style" and "headway_1" in style.feature_names and style.crash_reward is None
+    plain = load_reward(tmp_path / "s.npz")
+    assert plain.feature_map["kind"] == "highway" and "braking" in plain.feature_names and plain.crash_reward is None
+    assert "headway_1" in reward.feature_names
     for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes")):
         res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
         assert res.exit_code != 0 and value in res.output
