@@ -129,6 +129,7 @@ def learn(
     seed: int = typer.Option(0, help="Seed of the proposal library."),
     features: str = typer.Option("recorded", help="Feature map to learn over: recorded (the demos' own) or a registered kind, e.g. highway_style (highway features plus speed and headway bumps; the demos are replayed with it)."),
     crash: str = typer.Option("infeasible", help="Crashes: infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the stopped crash state)."),
+    gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
 ):
     """Learn a reward from demonstrations (trajectory-level MaxEnt or MMP over candidate sets, or CIOC on
     continuous scenes recorded with `irl-gym record --continuous`)."""
@@ -137,7 +138,16 @@ def learn(
             raise typer.BadParameter("--algo cioc learns --reward linear or gp", param_hint="--reward")
         from irl_gym.cioc.highway_learn import learn_cioc
 
-        path = learn_cioc(demos_dir, reward_kind=reward.value, out=out)
+        if gp_beta in ("select", "learned"):
+            beta = None if gp_beta == "learned" else "select"
+        else:
+            try:
+                beta = float(gp_beta)
+            except ValueError:
+                raise typer.BadParameter(f"select, learned or a number >= 0, got {gp_beta!r}", param_hint="--gp-beta") from None
+            if not beta >= 0:
+                raise typer.BadParameter(f"a kernel scale >= 0, got {gp_beta!r}", param_hint="--gp-beta")
+        path = learn_cioc(demos_dir, reward_kind=reward.value, out=out, gp_beta=beta)
         console.print(f"[green]wrote[/] {path} (+ {pathlib.Path(path).with_suffix('.cioc.json').name})")
         return
     if reward == RewardKind.gp:

@@ -8,6 +8,11 @@ slow test ``tests/test_cioc_highway.py``). Prints one markdown row per (reward, 
 
     python scripts/cioc_styles.py                      # linear and GP, seeds 0-3 / 10-11, ~7 min on one core
     python scripts/cioc_styles.py --reward gp --json runs/cioc_styles.json
+    python scripts/cioc_styles.py --reward gp --gp-beta learned    # the GP without capacity selection
+
+The GP's capacity (kernel scale β) is chosen per style by leave-one-train-seed-out validation
+likelihood (``fit_highway_gp(beta="select")``; the test seeds are never used for it); the selection
+tables are printed after the style table.
 """
 
 from __future__ import annotations
@@ -31,10 +36,18 @@ def main(argv=None) -> list[dict]:
     p.add_argument("--reward", choices=("linear", "gp"), nargs="+", default=["linear", "gp"])
     p.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     p.add_argument("--test-seeds", type=int, nargs="+", default=[10, 11])
+    p.add_argument("--gp-beta", default="select",
+                   help="GP capacity: select (default; leave-one-train-seed-out), learned (β under its prior) or a fixed β >= 0")
     p.add_argument("--json", type=pathlib.Path, default=None, help="also write the rows here (JSON)")
     args = p.parse_args(argv)
     if set(args.train_seeds) & set(args.test_seeds):
         p.error(f"train and test seeds overlap: {sorted(set(args.train_seeds) & set(args.test_seeds))}")
+    gp_beta = {"select": "select", "learned": None}.get(args.gp_beta)
+    if gp_beta is None and args.gp_beta != "learned":
+        try:
+            gp_beta = float(args.gp_beta)
+        except ValueError:
+            p.error(f"--gp-beta must be select, learned or a number, got {args.gp_beta!r}")
     torch.set_num_threads(1)
     from irl_gym.cioc.highway_demos import record_scene
 
@@ -42,7 +55,7 @@ def main(argv=None) -> list[dict]:
     rows = []
     for kind in args.reward:
         t = time.perf_counter()
-        out = evaluate_styles(args.train_seeds, args.test_seeds, reward=kind, scenes=scenes)
+        out = evaluate_styles(args.train_seeds, args.test_seeds, reward=kind, scenes=scenes, gp_kwargs={"beta": gp_beta})
         seconds = time.perf_counter() - t
         for style in STYLES:
             nearest, dist = out["nearest"][style]
@@ -53,6 +66,7 @@ def main(argv=None) -> list[dict]:
                          "collision_rate": out["learned"][style].mean["collision_rate"],
                          "loglik_sum": fit.extra.get("loglik_sum", fit.loglik), "linear_loglik": fit.extra.get("linear_loglik"),
                          "held_out_loglik": float(held[finite].mean()) if bool(finite.any()) else float("-inf"), "held_out_undefined": int((~finite).sum()), "held_out_windows": len(held),
+                         "beta": fit.extra.get("beta"), "capacity_selection": fit.extra.get("capacity_selection"),
                          "seconds": seconds})
     print("| reward | style | nearest | " + " | ".join(f"d({s})" for s in STYLES) + " | collisions | held-out ℒ per window (finite ones) | held-out ℒ = −∞ |")
     print("|---|---|---|" + "---:|" * (len(STYLES) + 3))
@@ -63,6 +77,14 @@ def main(argv=None) -> list[dict]:
     for kind in args.reward:
         hits = sum(r["nearest"] == r["style"] for r in rows if r["reward"] == kind)
         print(f"{kind}: {hits}/{len(STYLES)} styles reproduced")
+    for r in rows:
+        if r["capacity_selection"]:
+            print(f"\nGP capacity selection, {r['style']} (leave-one-seed-out over train seeds {args.train_seeds}):\n")
+            print("| β | validation ℒ per window (finite ones) | validation ℒ = −∞ | selected |")
+            print("|---:|---:|---:|---|")
+            for c in r["capacity_selection"]:
+                ll = "—" if c["val_loglik"] is None else f"{c['val_loglik']:.2f}"
+                print(f"| {c['beta']:g} | {ll} | {c['val_undefined']}/{c['val_windows']} | {'**yes**' if c['selected'] else ''} |")
     if args.json is not None:
         write_json_atomic(args.json, rows, indent=1)
     return rows

@@ -144,3 +144,57 @@ def test_length_scale_prior_bounds_the_flat_gp_direction(problem):
     assert priors[-12.0][1] < priors[-6.0][1] < priors[0.0][1]  # bounded: the prior wins
     with pytest.raises(ValueError, match="length_scale_prior"):
         GPCIOC(gp.dynamics, gp_features, demos, length_scale_prior=0.0)
+
+
+def test_capacity_folds_leave_one_group_out():
+    from irl_gym.cioc.gp import capacity_folds
+
+    folds = capacity_folds(["a", "a", "b", "c", "b"])
+    assert folds == [([2, 3, 4], [0, 1]), ([0, 1, 3], [2, 4]), ([0, 1, 2, 4], [3])]
+    with pytest.raises(ValueError, match="at least 2 groups"):
+        capacity_folds([0, 0, 0])
+
+
+def test_select_capacity_prefers_no_undefined_windows_then_the_best_mean():
+    """Fewest −∞ validation windows first, then the highest mean finite ℒ; failed fits count as −∞."""
+    from irl_gym.cioc.gp import select_capacity
+
+    seen = []
+
+    def fit(idx, beta):
+        seen.append((tuple(idx), beta))
+        if beta == 3.0:
+            raise ValueError("undefined at the start")
+        return beta
+
+    def score(beta, idx):
+        # β = 2 has the best mean but one −∞ window per fold; β = 1 beats the linear β = 0.
+        ll = {0.0: 1.0, 1.0: 2.0, 2.0: 9.0}[beta]
+        out = torch.full((len(idx),), ll, dtype=torch.float64)
+        if beta == 2.0:
+            out[0] = -math.inf
+        return out
+
+    beta, table = select_capacity(fit, score, groups=[0, 0, 1, 1], grid=(2.0, 0.0, 1.0, 3.0))
+    assert beta == 1.0
+    assert [r["beta"] for r in table] == [0.0, 1.0, 2.0, 3.0]
+    assert [r["val_undefined"] for r in table] == [0, 0, 2, 4] and all(r["val_windows"] == 4 for r in table)
+    assert table[2]["val_loglik"] == 9.0 and table[3]["val_loglik"] is None
+    assert [r["selected"] for r in table] == [False, True, False, False]
+    # Every fit sees one fold's fit demos only, scored on the other fold.
+    assert {s[0] for s in seen} == {(2, 3), (0, 1)}
+    # With the residual no better than linear the selection falls back to β = 0 (ties: smaller β).
+    assert select_capacity(lambda idx, b: b, lambda b, idx: torch.zeros(len(idx)), [0, 1], (0.0, 1.0))[0] == 0.0
+    with pytest.raises(ValueError, match="grid"):
+        select_capacity(fit, score, [0, 1], grid=(-1.0,))
+
+
+def test_fixed_beta_stays_fixed_in_the_fit(problem):
+    from irl_gym.cioc import CIOCResult
+
+    gp, demos, _ = problem
+    fixed = GPCIOC(gp.dynamics, gp_features, demos, linear_features=cost_features, num_inducing=10, sigma=0.2, seed=1, beta=0.05)
+    res = fixed.fit(CIOCResult(torch.tensor([2.0, 0.5], dtype=torch.float64), ("u", "v"), 0.0, True), max_iter=30)
+    assert res.gp.log_beta == pytest.approx(math.log(0.05), abs=0) and res.extra["beta_fixed"] == 0.05
+    with pytest.raises(ValueError, match="beta"):
+        GPCIOC(gp.dynamics, gp_features, demos, beta=0.0)

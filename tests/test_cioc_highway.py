@@ -1,5 +1,7 @@
 """CIOC on highway-env: exact ego kinematics, continuous demos, smooth features, fit, LearnedReward."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -8,6 +10,7 @@ from irl_gym.cioc.dynamics import rollout
 from irl_gym.cioc.highway import HighwayKinematics, ego_state, make_continuous_env
 from irl_gym.cioc.highway_demos import demo_kinematics, record_scene, scene_windows, trajectory_episode
 from irl_gym.cioc.highway_features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features, smooth_features
+from irl_gym.cioc.highway_fit import fit_highway, style_windows
 from irl_gym.cioc.result import CIOCResult
 
 
@@ -198,7 +201,7 @@ def test_gp_fit_and_its_reward_model_agree_and_round_trip(tmp_path):
     from irl_gym.rewards import load_reward
 
     windows = style_windows("tailgating", [0], horizon=25)[:3]
-    result = fit_highway_gp(windows, num_inducing=8, max_iter=60)
+    result = fit_highway_gp(windows, num_inducing=8, max_iter=60, beta=1.0)
     assert result.kind == "gp" and np.isfinite(result.loglik)
     # It starts at the linear optimum (y = 0), so it can only add likelihood; λ stays near the data scale.
     assert result.extra["loglik_sum"] >= result.extra["linear_loglik"] - 1e-6
@@ -283,5 +286,57 @@ def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
     windows = style_windows("tailgating", [0], horizon=25)[:3]
     lin = fit_highway(windows, l2=0.0)
     assert float(window_loglik(lin, windows).sum()) == pytest.approx(lin.loglik, rel=1e-9)
-    gp = fit_highway_gp(windows, num_inducing=8, max_iter=20)
+    gp = fit_highway_gp(windows, num_inducing=8, max_iter=20, beta=1.0)
     assert float(window_loglik(gp, windows).sum()) == pytest.approx(gp.extra["loglik_sum"], rel=1e-9)
+
+
+def test_gp_capacity_selection_only_scores_the_fit_windows(monkeypatch):
+    """fit_highway_gp(beta="select") validates on folds of its own windows; the table is in the result."""
+    import irl_gym.cioc.highway_fit as hf
+    from irl_gym.cioc.highway_gp import fit_highway_gp
+
+    windows = style_windows("tailgating", [0], horizon=25)[:4]
+    starts = [tuple(d.x0.tolist()) for d, _ in windows]
+    scored = []
+    real = hf.window_loglik
+
+    def spy(result, ws):
+        scored.extend(tuple(d.x0.tolist()) for d, _ in ws)
+        return real(result, ws)
+
+    monkeypatch.setattr(hf, "window_loglik", spy)
+    result = fit_highway_gp(windows, num_inducing=8, max_iter=20, groups=[0, 0, 1, 1], beta_grid=(0.0, 0.1))
+    assert sorted(scored) == sorted(starts * 2)  # every window validated once per capacity, nothing else
+    table = result.extra["capacity_selection"]
+    assert [r["beta"] for r in table] == [0.0, 0.1] and sum(r["selected"] for r in table) == 1
+    assert result.extra["beta_mode"] == "select" and result.extra["beta"] in (0.0, 0.1)
+    assert json.loads(json.dumps(result.to_dict()))["extra"]["capacity_selection"] == table
+    # β = 0 is exactly the linear reward (y = 0), in the GP result form.
+    zero = fit_highway_gp(windows, num_inducing=8, beta=0.0)
+    assert torch.equal(zero.gp.values, torch.zeros_like(zero.gp.values))
+    assert zero.extra["loglik_sum"] == pytest.approx(float(real(fit_highway(windows, l2=1e-3), windows).sum()), rel=1e-9)
+    with pytest.raises(ValueError, match="beta"):
+        fit_highway_gp(windows, beta="pick")
+
+
+def test_evaluate_styles_selects_gp_capacity_on_train_seeds_only(monkeypatch):
+    import irl_gym.cioc.highway_gp as hg
+    from irl_gym.cioc.highway_fit import evaluate_styles
+
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def spy(windows, l2, groups=None, **kw):
+        calls.append((list(windows), list(groups)))
+        raise Stop
+
+    monkeypatch.setattr(hg, "fit_highway_gp", spy)
+    with pytest.raises(Stop):
+        evaluate_styles(train_seeds=(0, 1), test_seeds=(10,), styles=("tailgating",), reward="gp")
+    (windows, groups), = calls
+    assert set(groups) == {0, 1} and len(groups) == len(windows)
+    for seed in (0, 1):
+        own = [tuple(d.x0.tolist()) for d, _ in scene_windows(record_scene("tailgating", seed), 25)]
+        assert [tuple(d.x0.tolist()) for (d, _), g in zip(windows, groups) if g == seed] == own

@@ -100,3 +100,47 @@ def test_recovery_over_seeds(seed):
     demos, starts, held, held_paths = make_data(world, seed=seed, train=30)
     check_linear_recovery(world, demos, starts, held_paths)
     check_gp_beats_linear(world, demos, starts, held, held_paths)
+
+
+def select_on_point_mass(world, demos, gp_feats, mean_feats, grid):
+    """Leave-one-group-out capacity selection of a GP residual over position on top of a linear
+    mean ``mean_feats`` (so β = 0 is the linear fit on ``mean_feats``)."""
+    from irl_gym.cioc.gp import select_capacity
+
+    linear_fits = {}
+
+    def fit(idx, beta):
+        sub = [demos[i] for i in idx]
+        if tuple(idx) not in linear_fits:
+            linear_fits[tuple(idx)] = LinearCIOC(world.dynamics, mean_feats, sub).fit()
+        lin = linear_fits[tuple(idx)]
+        if beta == 0:
+            return lin
+        return GPCIOC(world.dynamics, gp_feats, sub, linear_features=mean_feats, num_inducing=16, beta=beta,
+                      length_scale_prior=1.0).fit(lin, max_iter=150)
+
+    def score(res, idx):
+        val = [demos[i] for i in idx]
+        if res.gp is None:
+            return LinearCIOC(world.dynamics, mean_feats, val).loglik(res.weights)
+        held = GPCIOC(world.dynamics, gp_feats, val, linear_features=mean_feats, num_inducing=2)
+        held.inducing = res.gp.inducing
+        g = res.gp
+        with torch.no_grad():
+            return held.loglik(torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), res.weights]))
+
+    return select_capacity(fit, score, groups=[i % 4 for i in range(len(demos))], grid=grid)
+
+
+def test_capacity_selection_finds_linear_truth_linear_and_bumps_not(data):
+    """Same demos (bump world), two reward models with a GP residual over position: with the bumps
+    in the linear mean the truth *is* linear and the selection keeps (near-)linear; with a mean over
+    position and costs only, the bumps are not linear and it picks a positive residual strength."""
+    world, demos, *_ = data
+    grid = (0.0, 0.01, 1.0, 10.0)
+    beta_lin, table_lin = select_on_point_mass(world, demos, world.position_features, world.features, grid)
+    beta_bump, table_bump = select_on_point_mass(world, demos, world.position_features, position_linear(world), grid)
+    assert beta_lin <= 0.01, table_lin
+    assert beta_bump >= 1.0, table_bump
+    row = {r["beta"]: r for r in table_bump}
+    assert row[beta_bump]["val_loglik"] > row[0.0]["val_loglik"] + 3.0 and row[beta_bump]["val_undefined"] == 0

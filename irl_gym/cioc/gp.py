@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -126,6 +126,9 @@ class GPCIOC:
             reward's scale is absolute, set by the demos' noise). Its mode ``b/(a+1)``.
         length_scale_prior: std ``s > 0`` of a log-normal prior on each ``λ_k`` around the data
             scale ``1 / var(F_k)`` (module docstring), or None (the authors' prior only).
+        beta: a fixed kernel scale ``β > 0`` (not learned; its prior is then a constant), or None
+            (learned). ``β`` is the prior variance of the reward values ``y``, i.e. the GP's capacity:
+            small ``β`` keeps the reward near its linear part (see :func:`select_capacity`).
     """
 
     def __init__(
@@ -143,7 +146,11 @@ class GPCIOC:
         jitter: float = 1e-8,
         beta_prior: tuple[float, float] = (1.0, 1.0),
         length_scale_prior: float | None = None,
+        beta: float | None = None,
     ) -> None:
+        if beta is not None and not beta > 0:
+            raise ValueError(f"beta must be a fixed kernel scale > 0 or None (learned), got {beta}")
+        self.beta = None if beta is None else float(beta)
         if length_scale_prior is not None and not length_scale_prior > 0:
             raise ValueError(f"length_scale_prior must be a log-std > 0 or None, got {length_scale_prior}")
         self.length_scale_prior = None if length_scale_prior is None else float(length_scale_prior)
@@ -237,6 +244,8 @@ class GPCIOC:
         if not bool(torch.isfinite(value)):
             return -math.inf, np.full(self.num_params, np.nan), math.nan
         gp, gr = torch.autograd.grad(value, (p, r))
+        if self.beta is not None:  # fixed β: L-BFGS never moves a coordinate whose gradient is always 0
+            gp[self.inducing.shape[0] + self.gp_dim] = 0.0
         return float(value.detach()), gp.numpy(), float(gr)
 
     def initial_params(self, linear: CIOCResult | None = None) -> np.ndarray:
@@ -253,7 +262,7 @@ class GPCIOC:
         a, b = self.beta_prior
         if self.num_linear > 0 and linear.weights.shape == (self.num_linear,):
             y = torch.zeros(self.inducing.shape[0], dtype=torch.float64)
-            log_beta = torch.tensor([math.log(b / (a + 1.0))], dtype=torch.float64)
+            log_beta = torch.tensor([math.log(b / (a + 1.0) if self.beta is None else self.beta)], dtype=torch.float64)
             return torch.cat([y, log_lambda, log_beta, torch.as_tensor(linear.weights, dtype=torch.float64)]).numpy()
         if linear.weights.shape != (self.gp_dim + self.num_linear,):
             raise ValueError(
@@ -264,6 +273,8 @@ class GPCIOC:
         centred = self.inducing - self.inducing.mean(0)
         y = centred @ w_gp
         log_beta = torch.log(y.var().clamp(min=b / (a + 1.0))).reshape(1)
+        if self.beta is not None:
+            log_beta = torch.tensor([math.log(self.beta)], dtype=torch.float64)
         return torch.cat([y, log_lambda, log_beta, w_lin]).numpy()
 
     def fit(self, init: CIOCResult | None = None, *, rho0: float = 1.0, **optim_kwargs) -> CIOCResult:
@@ -282,8 +293,66 @@ class GPCIOC:
             rho=res.rho,
             iterations=res.iterations,
             gp=gp,
-            extra={"num_demos": len(self.demos), "jitter": self.jitter, "al_rounds": res.rounds, "rho_last_round": res.rho_last_round},
+            extra={"num_demos": len(self.demos), "jitter": self.jitter, "beta_fixed": self.beta, "al_rounds": res.rounds, "rho_last_round": res.rho_last_round},
         )
+
+
+DEFAULT_BETA_GRID: tuple[float, ...] = (0.0, 0.01, 0.1, 1.0, 10.0)
+"""Capacities tried by :func:`select_capacity`: fixed kernel scales ``β`` (``0``: the linear reward)."""
+
+
+def capacity_folds(groups: Sequence) -> list[tuple[list[int], list[int]]]:
+    """Leave-one-group-out ``(fit indices, validation indices)`` over ``groups`` (one label per demo,
+    e.g. the scene or seed it was cut from, so that neighbouring windows never straddle a fold)."""
+    labels = list(dict.fromkeys(groups))
+    if len(labels) < 2:
+        raise ValueError(f"capacity selection needs demos from at least 2 groups (e.g. scenes), got {len(labels)}")
+    return [([i for i, g in enumerate(groups) if g != lab], [i for i, g in enumerate(groups) if g == lab]) for lab in labels]
+
+
+def select_capacity(
+    fit: Callable[[list[int], float], object],
+    score: Callable[[object, list[int]], Tensor],
+    groups: Sequence,
+    grid: Sequence[float] = DEFAULT_BETA_GRID,
+) -> tuple[float, list[dict]]:
+    """Choose the GP's capacity (its fixed kernel scale ``β``) by held-out likelihood on the training demos.
+
+    For each fold of :func:`capacity_folds` and each ``β`` in ``grid``: ``fit(fit_indices, β)`` (``β = 0``
+    must give the linear reward) and ``score(model, validation_indices)``, the per-demo Laplace
+    log-likelihood ``(n,)`` of the validation demos (``-inf`` where the reward is not concave at the
+    demo). A fit that raises ``ValueError``/``LinAlgError`` scores ``-inf`` on all its validation demos.
+
+    The choice: fewest ``-inf`` validation demos first (a reward with zero probability at a demo of
+    its own expert does not generalise), then the highest mean finite validation ℒ per demo, then
+    the smaller ``β``. Only the demos given through ``fit``/``score`` are looked at, so the caller's
+    evaluation demos stay out of it.
+
+    Returns ``(β, table)``: one row per ``β`` with ``beta``, ``val_loglik`` (mean finite validation ℒ
+    per demo, ``None`` if none is finite), ``val_undefined`` (``-inf`` count), ``val_windows``,
+    ``selected``.
+    """
+    grid = sorted(dict.fromkeys(float(b) for b in grid))
+    if not grid or grid[0] < 0:
+        raise ValueError(f"the capacity grid needs kernel scales >= 0, got {grid}")
+    folds = capacity_folds(groups)
+    scores: dict[float, list[Tensor]] = {b: [] for b in grid}
+    for fit_idx, val_idx in folds:
+        for b in grid:
+            try:
+                ll = torch.as_tensor(score(fit(fit_idx, b), val_idx), dtype=torch.float64).detach()
+            except (ValueError, torch.linalg.LinAlgError):
+                ll = torch.full((len(val_idx),), -math.inf, dtype=torch.float64)
+            scores[b].append(ll.reshape(-1))
+    table = []
+    for b in grid:
+        ll = torch.cat(scores[b])
+        finite = torch.isfinite(ll)
+        table.append({"beta": b, "val_loglik": float(ll[finite].mean()) if bool(finite.any()) else None,
+                      "val_undefined": int((~finite).sum()), "val_windows": int(ll.numel()), "selected": False})
+    best = min(table, key=lambda r: (r["val_undefined"], -(r["val_loglik"] if r["val_loglik"] is not None else -math.inf), r["beta"]))
+    best["selected"] = True
+    return best["beta"], table
 
 
 @dataclass(frozen=True)

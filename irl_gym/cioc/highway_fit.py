@@ -166,13 +166,15 @@ def evaluate_styles(
     max_iter: int = 30,
     reward: str = "linear",
     scenes: dict | None = None,
+    gp_kwargs: dict | None = None,
 ) -> dict:
     """Fit each style on ``train_seeds`` scenes, re-optimise it from ``test_seeds`` windows' starts.
 
     ``reward``: ``"linear"`` (:func:`fit_highway`) or ``"gp"``
     (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). ``scenes``: optional ``{(style, seed):
     HighwayScene}`` already recorded (e.g. loaded with :func:`~irl_gym.cioc.highway_demos.load_scene`);
-    missing ones are recorded.
+    missing ones are recorded. ``gp_kwargs``: passed to ``fit_highway_gp`` (e.g. ``beta=None`` for the
+    fit without capacity selection); its selection folds are the ``train_seeds`` scenes.
 
     Returns ``{"fits": {style: CIOCResult}, "experts": {style: StyleMetrics of the held-out demos},
     "learned": {style: StyleMetrics of the re-optimised trajectories}, "nearest": {style: (name,
@@ -185,6 +187,7 @@ def evaluate_styles(
     if reward not in ("linear", "gp"):
         raise ValueError(f"reward must be 'linear' or 'gp', got {reward!r}")
     scenes = {} if scenes is None else scenes
+    gp_kwargs = {} if gp_kwargs is None else dict(gp_kwargs)
 
     def windows(style, seeds):
         out = []
@@ -202,7 +205,11 @@ def evaluate_styles(
     test = {s: windows(s, test_seeds) for s in dict.fromkeys([*STYLES, *styles])}
     experts = {s: style_metrics(demo_episodes(w)) for s, w in test.items()}
     for s in styles:
-        fits[s] = fit(windows(s, train_seeds), l2=l2)
+        if reward == "gp":  # folds of the capacity selection: the train seeds' scenes (never test_seeds)
+            per_seed = [(seed, windows(s, [seed])) for seed in train_seeds]
+            fits[s] = fit([w for _, ws in per_seed for w in ws], l2=l2, groups=[seed for seed, ws in per_seed for _ in ws], **gp_kwargs)
+        else:
+            fits[s] = fit(windows(s, train_seeds), l2=l2)
     for s in styles:
         learned[s] = style_metrics(style_episodes(reoptimise(fits[s], test[s], max_iter=max_iter), test[s]))
     return {"fits": fits, "experts": experts, "learned": learned, "nearest": {s: nearest_expert(learned[s], experts) for s in styles}}

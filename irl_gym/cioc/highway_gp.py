@@ -13,6 +13,12 @@ constant. Flat is both concave and rewarded by the GP prior, whose ``−½ log|K
 as ``K`` becomes rank one — most of the objective's "gain" over the linear fit was that term. The
 speed preference (``speed`` was a GP feature) was lost with it. With the linear mean the start is
 the linear optimum itself, and the length-scale prior removes the degenerate direction.
+
+Capacity: the residual's kernel scale ``β`` (the prior variance of its values) is by default chosen
+by leave-one-group-out (e.g. leave-one-scene-out) Laplace likelihood on the training windows
+(:func:`~irl_gym.cioc.gp.select_capacity`), with ``β = 0`` (the linear reward) among the
+candidates: with ``β`` learned, the fit's training-likelihood gain did not carry to held-out windows
+(the GP overfits its curvature; aggressive got ``ℒ = −∞`` on 3/12 held-out windows).
 """
 
 from __future__ import annotations
@@ -22,10 +28,10 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from irl_gym.cioc.gp import GPCIOC, ard_kernel, gp_stage_reward
+from irl_gym.cioc.gp import DEFAULT_BETA_GRID, GPCIOC, ard_kernel, gp_stage_reward, select_capacity
 from irl_gym.cioc.highway_demos import demo_kinematics
 from irl_gym.cioc.highway_features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
-from irl_gym.cioc.result import CIOCResult
+from irl_gym.cioc.result import CIOCResult, GPParams
 from irl_gym.rewards import RewardModel, register_reward_kind
 
 GP_FEATURES: tuple[str, ...] = ("speed", "front_close", "rear_close", "side_close")
@@ -44,6 +50,31 @@ def _split(others, linear_names=LINEAR_FEATURES):
     return (lambda X, U, t: full(X, U, t)[:, _GP_COLS]), (lambda X, U, t: full(X, U, t)[:, cols])
 
 
+def _fit_fixed(windows, linear: CIOCResult, beta, *, num_inducing, seed, length_scale_prior, max_iter, l2, **fit_kwargs) -> CIOCResult:
+    """The GP fit at one capacity ``beta`` (0: the linear reward as a GP result with ``y = 0``;
+    None: ``β`` learned under its inverse-gamma prior) from the linear fit ``linear``."""
+    parts = [_split(o) for _, o in windows]
+    cioc = GPCIOC(
+        demo_kinematics(), [p[0] for p in parts], [d for d, _ in windows], linear_features=[p[1] for p in parts],
+        gp_feature_names=GP_FEATURES, linear_feature_names=LINEAR_FEATURES, num_inducing=num_inducing, seed=seed,
+        length_scale_prior=length_scale_prior, beta=None if beta is None or beta == 0 else float(beta),
+    )
+    if beta is not None and beta == 0:
+        x0 = torch.as_tensor(cioc.initial_params(linear))
+        y, log_lambda, log_beta, w = cioc.split(x0)
+        gp = GPParams(GP_FEATURES, cioc.inducing, y, log_lambda, float(log_beta), cioc.sigma)
+        result = CIOCResult(w, LINEAR_FEATURES, float(linear.loglik), linear.converged, linear.rho, 0, gp,
+                            {"num_demos": len(windows), "jitter": cioc.jitter, "beta_fixed": 0.0})
+    else:
+        result = cioc.fit(linear, max_iter=max_iter, **fit_kwargs)
+    g = result.gp
+    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
+    with torch.no_grad():
+        loglik_sum = float(cioc.loglik(params).sum())
+    extra = {**result.extra, "linear_loglik": float(linear.loglik), "loglik_sum": loglik_sum, "l2": float(l2), "domain": "highway"}
+    return CIOCResult(result.weights, result.feature_names, result.loglik, result.converged, result.rho, result.iterations, result.gp, extra)
+
+
 def fit_highway_gp(
     windows: Sequence,
     num_inducing: int = 32,
@@ -51,6 +82,10 @@ def fit_highway_gp(
     l2: float = 1e-3,
     length_scale_prior: float = 1.0,
     max_iter: int = 300,
+    *,
+    beta: float | str | None = "select",
+    groups: Sequence | None = None,
+    beta_grid: Sequence[float] = DEFAULT_BETA_GRID,
     **fit_kwargs,
 ) -> CIOCResult:
     """GP CIOC on demo windows (from :func:`~irl_gym.cioc.highway_fit.style_windows`).
@@ -58,27 +93,57 @@ def fit_highway_gp(
     Starts from the L2-regularised linear fit (:func:`~irl_gym.cioc.highway_fit.fit_highway`, ``l2``)
     with a zero GP residual; ``num_inducing`` inducing points are picked from the demos with ``seed``;
     ``length_scale_prior``: log-std of the length-scale prior (:class:`~irl_gym.cioc.gp.GPCIOC`);
-    ``max_iter``: L-BFGS iterations at most. The result's ``extra["linear_loglik"]`` is the linear
-    start's likelihood, ``extra["loglik_sum"]`` the fitted GP's (both without the GP prior).
+    ``max_iter``: L-BFGS iterations at most.
+
+    ``beta``: the GP's capacity, its kernel scale ``β`` (the prior variance of the residual's values):
+    ``"select"`` (default) picks it from ``beta_grid`` by leave-one-group-out validation likelihood
+    on ``windows`` themselves (:func:`~irl_gym.cioc.gp.select_capacity`; ``0`` in the grid is the
+    linear reward, so the selection falls back to it when no residual generalises), then refits on
+    all ``windows``; a number fixes it (``0``: the linear reward, as a GP result with ``y = 0``);
+    None learns it under its inverse-gamma prior (no selection). ``groups``: one label per window for
+    the folds (e.g. the seed of its scene; default: ``min(4, N)`` contiguous blocks).
+
+    The result's ``extra``: ``linear_loglik`` (the linear start's likelihood), ``loglik_sum`` (the
+    fitted GP's, both without the GP prior), ``beta`` (the capacity used; None: learned),
+    ``beta_mode`` and, when selected, ``capacity_selection`` (the table of ``select_capacity``).
     """
-    from irl_gym.cioc.highway_fit import fit_highway
+    from irl_gym.cioc.highway_fit import fit_highway, window_loglik
 
     windows = list(windows)
     if not windows:
         raise ValueError("fit_highway_gp needs at least one demo window")
-    parts = [_split(o) for _, o in windows]
-    cioc = GPCIOC(
-        demo_kinematics(), [p[0] for p in parts], [d for d, _ in windows], linear_features=[p[1] for p in parts],
-        gp_feature_names=GP_FEATURES, linear_feature_names=LINEAR_FEATURES, num_inducing=num_inducing, seed=seed,
-        length_scale_prior=length_scale_prior,
-    )
-    linear = fit_highway(windows, l2=l2)
-    result = cioc.fit(linear, max_iter=max_iter, **fit_kwargs)
-    g = result.gp
-    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
-    with torch.no_grad():
-        loglik_sum = float(cioc.loglik(params).sum())
-    extra = {**result.extra, "linear_loglik": float(linear.loglik), "loglik_sum": loglik_sum, "l2": float(l2), "domain": "highway"}
+    opts = dict(num_inducing=num_inducing, seed=seed, length_scale_prior=length_scale_prior, max_iter=max_iter, l2=l2, **fit_kwargs)
+    table = None
+    if isinstance(beta, str):
+        if beta != "select":
+            raise ValueError(f"beta must be 'select', a kernel scale >= 0 or None (learned), got {beta!r}")
+        if groups is None:
+            k = min(4, len(windows))
+            groups = [i * k // len(windows) for i in range(len(windows))]
+        groups = list(groups)
+        if len(groups) != len(windows):
+            raise ValueError(f"groups needs one label per window: {len(groups)} labels, {len(windows)} windows")
+        linear_fits: dict[tuple[int, ...], CIOCResult] = {}
+
+        def fit(idx, b):
+            sub = [windows[i] for i in idx]
+            key = tuple(idx)
+            if key not in linear_fits:
+                linear_fits[key] = fit_highway(sub, l2=l2)
+            return linear_fits[key] if b == 0 else _fit_fixed(sub, linear_fits[key], b, **opts)
+
+        beta, table = select_capacity(fit, lambda res, idx: window_loglik(res, [windows[i] for i in idx]), groups, beta_grid)
+        mode = "select"
+    elif beta is None:
+        mode = "learned"
+    else:
+        if not beta >= 0:
+            raise ValueError(f"beta must be >= 0, got {beta}")
+        beta, mode = float(beta), "fixed"
+    result = _fit_fixed(windows, fit_highway(windows, l2=l2), beta, **opts)
+    extra = {**result.extra, "beta": beta, "beta_mode": mode}
+    if table is not None:
+        extra["capacity_selection"] = table
     return CIOCResult(result.weights, result.feature_names, result.loglik, result.converged, result.rho, result.iterations, result.gp, extra)
 
 

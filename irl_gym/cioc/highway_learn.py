@@ -29,12 +29,15 @@ def record_cioc_demos(
 
 
 def learn_cioc(
-    demos_dir, reward_kind: str = "linear", out=None, *, style: str | None = None, horizon: int = 25, l2: float = 1e-3
+    demos_dir, reward_kind: str = "linear", out=None, *, style: str | None = None, horizon: int = 25, l2: float = 1e-3,
+    gp_beta: float | str | None = "select",
 ) -> pathlib.Path:
     """Fit a highway CIOC reward to every scene in ``demos_dir`` (of ``style`` only, if given) and save it.
 
     Scenes are cut into demo windows of ``horizon`` sub-steps (0.2 s each); ``l2`` is the prior of
-    :func:`~irl_gym.cioc.highway_fit.fit_highway`.
+    :func:`~irl_gym.cioc.highway_fit.fit_highway`. ``gp_beta``: the GP's capacity
+    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`'s ``beta``): by default selected by
+    leave-one-scene-out validation likelihood on these scenes (the table is in the ``.cioc.json``).
 
     Writes ``out`` (default ``demos_dir/cioc_reward.npz``): for ``"linear"`` an
     :class:`irl_gym.rewards.LinearReward`, for ``"gp"`` a
@@ -68,7 +71,9 @@ def learn_cioc(
             )
         which = "" if style is None else f" of style {style!r}"
         raise ValueError(f"no CIOC highway scenes{which} (*.npz from record_cioc_demos) in {demos_dir}")
-    windows = [w for s in scenes for w in scene_windows(s, horizon)]
+    per_scene = [scene_windows(s, horizon) for s in scenes]
+    windows = [w for ws in per_scene for w in ws]
+    groups = [k for k, ws in enumerate(per_scene) for _ in ws]
     out = pathlib.Path(demos_dir) / "cioc_reward.npz" if out is None else pathlib.Path(out)
     if reward_kind == "linear":
         result = fit_highway(windows, l2=l2)
@@ -76,7 +81,7 @@ def learn_cioc(
     else:
         from irl_gym.cioc.highway_gp import GPHighwayReward, fit_highway_gp
 
-        result = fit_highway_gp(windows, l2=l2)
+        result = fit_highway_gp(windows, l2=l2, beta=gp_beta, groups=groups if len(scenes) > 1 else None)
         GPHighwayReward(result).save(out)
     out.with_suffix(".cioc.json").write_text(json.dumps(result.to_dict(), indent=1))
     return out
