@@ -185,6 +185,9 @@ def test_select_capacity_prefers_no_undefined_windows_then_the_best_mean():
     assert {s[0] for s in seen} == {(2, 3), (0, 1)}
     # With the residual no better than linear the selection falls back to β = 0 (ties: smaller β).
     assert select_capacity(lambda idx, b: b, lambda b, idx: torch.zeros(len(idx)), [0, 1], (0.0, 1.0))[0] == 0.0
+    # ... and so it does when the residual's gain is a numerical tie (below `tie` nats per window).
+    assert select_capacity(lambda idx, b: b, lambda b, idx: torch.full((len(idx),), 1e-6 * b), [0, 1], (0.0, 1.0, 10.0))[0] == 0.0
+    assert select_capacity(lambda idx, b: b, lambda b, idx: torch.full((len(idx),), 1e-6 * b), [0, 1], (0.0, 1.0, 10.0), tie=0.0)[0] == 10.0
     with pytest.raises(ValueError, match="grid"):
         select_capacity(fit, score, [0, 1], grid=(-1.0,))
 
@@ -198,3 +201,12 @@ def test_fixed_beta_stays_fixed_in_the_fit(problem):
     assert res.gp.log_beta == pytest.approx(math.log(0.05), abs=0) and res.extra["beta_fixed"] == 0.05
     with pytest.raises(ValueError, match="beta"):
         GPCIOC(gp.dynamics, gp_features, demos, beta=0.0)
+
+
+def test_linear_l2_is_a_gaussian_prior_on_the_linear_weights(problem):
+    gp, demos, params = problem
+    l2 = GPCIOC(gp.dynamics, gp_features, demos, linear_features=cost_features, num_inducing=10, sigma=0.2, seed=1, linear_l2=3.0)
+    w = gp.split(params)[3]
+    assert float(l2.log_prior(params)) == pytest.approx(float(gp.log_prior(params)) - 1.5 * float(w @ w), rel=1e-12)
+    with pytest.raises(ValueError, match="linear_l2"):
+        GPCIOC(gp.dynamics, gp_features, demos, linear_l2=-1.0)

@@ -129,6 +129,9 @@ class GPCIOC:
         beta: a fixed kernel scale ``β > 0`` (not learned; its prior is then a constant), or None
             (learned). ``β`` is the prior variance of the reward values ``y``, i.e. the GP's capacity:
             small ``β`` keeps the reward near its linear part (see :func:`select_capacity`).
+        linear_l2: a Gaussian prior ``−½ linear_l2 ‖w‖²`` on the linear part's weights (the prior on
+            a GP's explicit mean functions, Rasmussen & Williams §2.7), e.g. the same one as the
+            linear fit the GP starts from, so that the GP family at ``β → 0`` is that linear fit.
     """
 
     def __init__(
@@ -147,7 +150,11 @@ class GPCIOC:
         beta_prior: tuple[float, float] = (1.0, 1.0),
         length_scale_prior: float | None = None,
         beta: float | None = None,
+        linear_l2: float = 0.0,
     ) -> None:
+        if not linear_l2 >= 0:
+            raise ValueError(f"linear_l2 must be >= 0, got {linear_l2}")
+        self.linear_l2 = float(linear_l2)
         if beta is not None and not beta > 0:
             raise ValueError(f"beta must be a fixed kernel scale > 0 or None (learned), got {beta}")
         self.beta = None if beta is None else float(beta)
@@ -200,7 +207,7 @@ class GPCIOC:
         return params[:M], params[M : M + d], params[M + d], params[M + d + 1 :]
 
     def log_prior(self, params: Tensor) -> Tensor:
-        """Eq. 6: ``log P(y, λ, β | F)`` with the hyper-priors of the module docstring."""
+        """Eq. 6: ``log P(y, λ, β | F)`` with the hyper-priors of the module docstring (and ``linear_l2``'s prior on ``w``)."""
         y, log_lambda, log_beta, _ = self.split(params)
         alpha, L = _alpha(self.inducing, y, log_lambda, log_beta, self.sigma, self.jitter)
         M = y.shape[0]
@@ -209,6 +216,9 @@ class GPCIOC:
         prior = prior - torch.log1p(torch.exp(log_lambda)).sum() - (a + 1.0) * log_beta - b * torch.exp(-log_beta)
         if self.length_scale_prior is not None:
             prior = prior - 0.5 * (((log_lambda - self.log_lambda0) / self.length_scale_prior) ** 2).sum()
+        if self.linear_l2 > 0:
+            w = self.split(params)[3]
+            prior = prior - 0.5 * self.linear_l2 * (w * w).sum()
         return prior
 
     def loglik(self, params: Tensor, rho: float | Tensor = 0.0) -> Tensor:
@@ -315,6 +325,7 @@ def select_capacity(
     score: Callable[[object, list[int]], Tensor],
     groups: Sequence,
     grid: Sequence[float] = DEFAULT_BETA_GRID,
+    tie: float = 1e-3,
 ) -> tuple[float, list[dict]]:
     """Choose the GP's capacity (its fixed kernel scale ``β``) by held-out likelihood on the training demos.
 
@@ -324,8 +335,9 @@ def select_capacity(
     demo). A fit that raises ``ValueError``/``LinAlgError`` scores ``-inf`` on all its validation demos.
 
     The choice: fewest ``-inf`` validation demos first (a reward with zero probability at a demo of
-    its own expert does not generalise), then the highest mean finite validation ℒ per demo, then
-    the smaller ``β``. Only the demos given through ``fit``/``score`` are looked at, so the caller's
+    its own expert does not generalise), then the highest mean finite validation ℒ per demo, where
+    means within ``tie`` (nats per demo; a numerical tie, e.g. a residual the fit leaves at ``y ≈ 0``)
+    of the best count as equal and the smallest such ``β`` wins. Only the demos given through ``fit``/``score`` are looked at, so the caller's
     evaluation demos stay out of it.
 
     Returns ``(β, table)``: one row per ``β`` with ``beta``, ``val_loglik`` (mean finite validation ℒ
@@ -350,7 +362,10 @@ def select_capacity(
         finite = torch.isfinite(ll)
         table.append({"beta": b, "val_loglik": float(ll[finite].mean()) if bool(finite.any()) else None,
                       "val_undefined": int((~finite).sum()), "val_windows": int(ll.numel()), "selected": False})
-    best = min(table, key=lambda r: (r["val_undefined"], -(r["val_loglik"] if r["val_loglik"] is not None else -math.inf), r["beta"]))
+    fewest = min(r["val_undefined"] for r in table)
+    rows = [r for r in table if r["val_undefined"] == fewest]
+    top = max(-math.inf if r["val_loglik"] is None else r["val_loglik"] for r in rows)
+    best = min((r for r in rows if top == -math.inf or (r["val_loglik"] is not None and r["val_loglik"] >= top - tie)), key=lambda r: r["beta"])
     best["selected"] = True
     return best["beta"], table
 

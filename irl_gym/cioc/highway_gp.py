@@ -50,7 +50,7 @@ def _split(others, linear_names=LINEAR_FEATURES):
     return (lambda X, U, t: full(X, U, t)[:, _GP_COLS]), (lambda X, U, t: full(X, U, t)[:, cols])
 
 
-def _fit_fixed(windows, linear: CIOCResult, beta, *, num_inducing, seed, length_scale_prior, max_iter, l2, **fit_kwargs) -> CIOCResult:
+def _fit_fixed(windows, linear: CIOCResult, beta, *, num_inducing, seed, length_scale_prior, max_iter, l2, weight_prior, **fit_kwargs) -> CIOCResult:
     """The GP fit at one capacity ``beta`` (0: the linear reward as a GP result with ``y = 0``;
     None: ``β`` learned under its inverse-gamma prior) from the linear fit ``linear``."""
     parts = [_split(o) for _, o in windows]
@@ -58,6 +58,7 @@ def _fit_fixed(windows, linear: CIOCResult, beta, *, num_inducing, seed, length_
         demo_kinematics(), [p[0] for p in parts], [d for d, _ in windows], linear_features=[p[1] for p in parts],
         gp_feature_names=GP_FEATURES, linear_feature_names=LINEAR_FEATURES, num_inducing=num_inducing, seed=seed,
         length_scale_prior=length_scale_prior, beta=None if beta is None or beta == 0 else float(beta),
+        linear_l2=float(l2) * len(windows) if weight_prior else 0.0,
     )
     if beta is not None and beta == 0:
         x0 = torch.as_tensor(cioc.initial_params(linear))
@@ -86,6 +87,7 @@ def fit_highway_gp(
     beta: float | str | None = "select",
     groups: Sequence | None = None,
     beta_grid: Sequence[float] = DEFAULT_BETA_GRID,
+    weight_prior: bool = True,
     **fit_kwargs,
 ) -> CIOCResult:
     """GP CIOC on demo windows (from :func:`~irl_gym.cioc.highway_fit.style_windows`).
@@ -93,7 +95,10 @@ def fit_highway_gp(
     Starts from the L2-regularised linear fit (:func:`~irl_gym.cioc.highway_fit.fit_highway`, ``l2``)
     with a zero GP residual; ``num_inducing`` inducing points are picked from the demos with ``seed``;
     ``length_scale_prior``: log-std of the length-scale prior (:class:`~irl_gym.cioc.gp.GPCIOC`);
-    ``max_iter``: L-BFGS iterations at most.
+    ``max_iter``: L-BFGS iterations at most; ``weight_prior``: keep the linear fit's L2 prior
+    (``½ l2 N ‖w‖²``) on the linear mean's weights in the GP fit (:class:`~irl_gym.cioc.gp.GPCIOC`'s
+    ``linear_l2``; without it the GP fit also drops the prior that keeps some lateral weights bounded,
+    which by itself changes held-out likelihood).
 
     ``beta``: the GP's capacity, its kernel scale ``β`` (the prior variance of the residual's values):
     ``"select"`` (default) picks it from ``beta_grid`` by leave-one-group-out validation likelihood
@@ -112,7 +117,7 @@ def fit_highway_gp(
     windows = list(windows)
     if not windows:
         raise ValueError("fit_highway_gp needs at least one demo window")
-    opts = dict(num_inducing=num_inducing, seed=seed, length_scale_prior=length_scale_prior, max_iter=max_iter, l2=l2, **fit_kwargs)
+    opts = dict(num_inducing=num_inducing, seed=seed, length_scale_prior=length_scale_prior, max_iter=max_iter, l2=l2, weight_prior=weight_prior, **fit_kwargs)
     table = None
     if isinstance(beta, str):
         if beta != "select":
