@@ -157,18 +157,21 @@ def test_reoptimised_learned_rewards_reproduce_each_style_from_held_out_starts()
 
 
 @pytest.mark.slow
-def test_reoptimised_gp_rewards_reproduce_evasive_and_tailgating_from_held_out_starts():
-    """The GP reward under the same protocol (about 4 min on one thread): 2/3 styles.
+def test_reoptimised_gp_rewards_reproduce_all_styles_from_held_out_starts():
+    """The GP reward under the same protocol (about 5 min on one thread): 3/3 styles.
 
-    Aggressive is not reproduced (its re-optimisation comes out nearest to tailgating): the GP's
-    training-likelihood gain over the linear fit does not carry to held-out windows (README,
-    "Continuous IOC"). This pins what works and that the GP fits beat the linear start in training.
+    Its capacity (kernel scale β) is chosen per style by leave-one-train-seed-out likelihood; with β
+    learned instead, aggressive was not reproduced (README, "Continuous IOC"). The selection never
+    sees the test seeds, and every fit starts at (so cannot lose to) the linear reward in training.
     """
     from irl_gym.cioc.highway_fit import evaluate_styles
 
     out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11), reward="gp")
-    assert out["nearest"]["evasive"][0] == "evasive" and out["nearest"]["tailgating"][0] == "tailgating"
-    assert all(f.extra["loglik_sum"] >= f.extra["linear_loglik"] for f in out["fits"].values())
+    assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
+    for f in out["fits"].values():
+        assert f.extra["loglik_sum"] >= f.extra["linear_loglik"]
+        table = f.extra["capacity_selection"]
+        assert sum(r["selected"] for r in table) == 1 and all(r["val_windows"] == 24 for r in table)
 
 
 def test_learn_cioc_writes_a_reward_that_sb3_trains_on(tmp_path):
