@@ -137,10 +137,12 @@ def test_capacity_selection_finds_linear_truth_linear_and_bumps_not(data):
     in the linear mean the truth *is* linear and the selection keeps (near-)linear; with a mean over
     position and costs only, the bumps are not linear and it picks a positive residual strength."""
     world, demos, *_ = data
-    grid = (0.0, 0.01, 1.0, 10.0)
+    grid = (0.0, 0.01, 10.0)
     beta_lin, table_lin = select_on_point_mass(world, demos, world.position_features, world.features, grid)
     beta_bump, table_bump = select_on_point_mass(world, demos, world.position_features, position_linear(world), grid)
     assert beta_lin <= 0.01, table_lin
+    lin_row = {r["beta"]: r for r in table_lin}
+    assert lin_row[beta_lin]["val_loglik"] < lin_row[0.0]["val_loglik"] + 0.05  # (measured: +0.005 nats per demo)
     assert beta_bump >= 1.0, table_bump
     row = {r["beta"]: r for r in table_bump}
-    assert row[beta_bump]["val_loglik"] > row[0.0]["val_loglik"] + 3.0 and row[beta_bump]["val_undefined"] == 0
+    assert row[beta_bump]["val_loglik"] > row[0.0]["val_loglik"] + 3.0 and row[beta_bump]["val_undefined"] == 0  # (measured: +8.4)
