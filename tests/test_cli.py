@@ -1,5 +1,7 @@
 """The CLI: --help on every command, and option validation."""
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
@@ -87,15 +89,11 @@ def test_cioc_record_and_learn(tmp_path):
     assert make_feature_map(reward.feature_map).names == reward.feature_names
     res = runner.invoke(app, ["learn", str(scenes), "--algo", "maxent", "--reward", "gp", "--out", str(tmp_path / "x.npz")])
     assert res.exit_code != 0 and "cioc" in res.output
-    # GP: capacity selected by leave-one-scene-out likelihood by default (the table in the .cioc.json), or fixed.
-    res = runner.invoke(app, ["learn", str(scenes), "--algo", "cioc", "--reward", "gp", "--out", str(tmp_path / "gp.npz")])
+    # GP with a fixed capacity (the default, selection, is covered in test_cioc_highway.py): β = 0 is the linear reward.
+    res = runner.invoke(app, ["learn", str(scenes), "--algo", "cioc", "--reward", "gp", "--gp-beta", "0", "--out", str(tmp_path / "g2.npz")])
     assert res.exit_code == 0, res.output
-    extra = json.loads((tmp_path / "gp.cioc.json").read_text())["extra"]
-    assert extra["beta_mode"] == "select" and len(extra["capacity_selection"]) == 5
-    assert all(r["val_windows"] == 2 for r in extra["capacity_selection"])  # one window per scene, each validated once
-    res = runner.invoke(app, ["learn", str(scenes), "--algo", "cioc", "--reward", "gp", "--gp-beta", "0.1", "--out", str(tmp_path / "g2.npz")])
-    assert res.exit_code == 0, res.output
-    extra = json.loads((tmp_path / "g2.cioc.json").read_text())["extra"]
-    assert extra["beta_mode"] == "fixed" and extra["beta"] == 0.1 and "capacity_selection" not in extra
+    cioc = json.loads((tmp_path / "g2.cioc.json").read_text())
+    assert cioc["extra"]["beta_mode"] == "fixed" and cioc["extra"]["beta"] == 0.0 and "capacity_selection" not in cioc["extra"]
+    assert cioc["gp"]["values"] == [0.0] * len(cioc["gp"]["values"])
     res = runner.invoke(app, ["learn", str(scenes), "--algo", "cioc", "--reward", "gp", "--gp-beta", "big", "--out", str(tmp_path / "g3.npz")])
     assert res.exit_code != 0 and "gp-beta" in res.output
