@@ -138,6 +138,10 @@ class TrainConfig:
             module docstring) or ``"plain"`` (the terminal step's own reward).
         eval_every: steps between style evaluations (0: none); ``eval_seeds`` are the held-out seeds.
         checkpoint_every: steps between checkpoints (0: none).
+        torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
+            default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
+            on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
+            one other busy process: 1 env 8.3 steps/s with torch's default 2 threads, 45.7 with 1).
     """
 
     algo: str = "dqn"
@@ -150,6 +154,7 @@ class TrainConfig:
     eval_seeds: tuple[int, ...] = (200, 201, 202)
     checkpoint_every: int = 10_000
     net_arch: tuple[int, ...] = tuple(NET_ARCH)
+    torch_threads: int | None = 1
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -191,7 +196,15 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     callbacks = [style_cb]
     if cfg.checkpoint_every:
         callbacks.append(CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1), str(out / "checkpoints"), name_prefix="model"))
-    model.learn(cfg.steps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=cfg.algo)
+    import torch
+
+    threads = torch.get_num_threads()
+    if cfg.torch_threads:
+        torch.set_num_threads(int(cfg.torch_threads))
+    try:
+        model.learn(cfg.steps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=cfg.algo)
+    finally:
+        torch.set_num_threads(threads)
     if cfg.eval_every:
         style_cb.evaluate()  # the final policy too
     model.save(out / "model.zip")
