@@ -22,6 +22,7 @@ def main() -> None:
     ap.add_argument("--candidates", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--style", default="tailgating")
+    ap.add_argument("--features", default="highway_style", help="feature map learned over ('recorded': HighwayFeatures)")
     ap.add_argument("--speedup-jobs", type=int, default=24, help="rollouts timed for the 1-vs-2-worker ratio")
     args = ap.parse_args()
 
@@ -51,7 +52,8 @@ def main() -> None:
     t1, t2 = min(times[1]), min(times[2])
 
     cache = os.path.join(tmp, "cache")
-    cfg = LearnConfig(algo="maxent", candidates=args.candidates, rounds=args.rounds, workers=2, cache_dir=cache)
+    cfg = LearnConfig(algo="maxent", candidates=args.candidates, rounds=args.rounds, workers=2, cache_dir=cache,
+                      features=None if args.features == "recorded" else {"kind": args.features})
     t0 = time.perf_counter()
     learn(d, cfg)
     cold = time.perf_counter() - t0

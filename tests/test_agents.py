@@ -59,17 +59,25 @@ class _StoppedFeatures(ObservationActionFeatures):
         return out
 
 
+def _drive_until_done(env):
+    """Drive CartPole with a fixed pattern until the episode ends: ``(last reward, terminated, steps, last
+    info, [(reward, learned_reward) per step])``."""
+    env.reset(seed=1)
+    n, steps = 0, []
+    while True:
+        _, r, te, tr, info = env.step(int(n % 2 == 0 or n > 6))
+        n += 1
+        steps.append((r, info["learned_reward"]))
+        if te or tr:
+            return r, te, n, info, steps
+
+
 def test_absorbing_terminal_pays_the_feature_maps_absorbing_state():
     base = gym.make("CartPole-v1", max_episode_steps=30)
     phi = _StoppedFeatures(base.observation_space, base.action_space)
     reward = LinearReward(np.array([1.0, 0.5, -2.0, 0.3, 1.5, -0.7]), phi.names, phi.config())
     env = LearnedReward(base, reward, phi, terminal="absorbing", gamma=0.8, horizon=30)
-    env.reset(seed=1)
-    n, done = 0, False
-    while not done:
-        _, r, te, tr, info = env.step(int(n % 2 == 0 or n > 6))
-        n += 1
-        done = te or tr
+    r, te, n, info, _ = _drive_until_done(env)
     assert te and n < 30
     own = info["learned_reward"]
     r_abs = float(reward(phi.absorbing(info["features"])[None])[0])
@@ -104,14 +112,8 @@ def test_infeasible_terminal_pays_the_crash_reward_to_the_horizon(tmp_path):
     loaded = load_reward(reward.save(tmp_path / "r.npz"))
     assert loaded.crash_reward == -4.0 and loaded.with_offset(1.5).crash_reward == -2.5
     env = LearnedReward(base, loaded, phi, terminal="infeasible", gamma=0.8, horizon=30)
-    env.reset(seed=1)
-    n, done = 0, False
-    while not done:
-        _, r, te, tr, info = env.step(int(n % 2 == 0 or n > 6))
-        n += 1
-        done = te or tr
-        if not done:
-            assert r == pytest.approx(info["learned_reward"])  # ordinary steps are untouched
+    r, te, n, info, steps = _drive_until_done(env)
+    assert all(ri == pytest.approx(own) for ri, own in steps[:-1])  # ordinary steps are untouched
     assert te and n < 30
     assert r == pytest.approx(-4.0 * sum(0.8**k for k in range(0, 30 - n + 1)), rel=1e-12)
     with pytest.raises(ValueError, match="terminal"):
