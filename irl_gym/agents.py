@@ -141,7 +141,8 @@ class TrainConfig:
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
-            one other busy process: 1 env 8.3 steps/s with torch's default 2 threads, 45.7 with 1).
+            one other busy process: 1 env 8.3 steps/s with torch's default 2 threads, 45.7 with
+            ``OMP_NUM_THREADS=1``).
     """
 
     algo: str = "dqn"

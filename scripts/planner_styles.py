@@ -15,12 +15,9 @@ style metrics) go to ``--out`` as JSON. Everything is seeded: a rerun reproduces
 from __future__ import annotations
 
 import argparse
-import json
 import pathlib
 import sys
 import time
-
-import numpy as np
 
 from irl_gym import demos as demos_mod
 from irl_gym._io import write_json_atomic
@@ -28,7 +25,7 @@ from irl_gym.comparison import nearest_expert
 from irl_gym.evaluation import metrics_to_json, rollout_episodes, style_metrics
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert
-from irl_gym.pipeline import KEY_METRICS, _key_metric_error
+from irl_gym.pipeline import _key_metric_error
 from irl_gym.trajectory.evaluate import planner_episodes
 from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn
 

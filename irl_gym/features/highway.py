@@ -256,6 +256,7 @@ class HighwayStyleFeatures(HighwayFeatures):
         f"headway_{c:g}" for c in HEADWAY_CENTRES_S)
     _STOPPED = ("speed", "lane_change") + tuple(f"speed_{c:g}" for c in SPEED_CENTRES_MPS)
     _BASE = [HighwayFeatures.names.index(n) for n in STYLE_BASE_NAMES]
+    _SPEED, _HEADWAY = HighwayFeatures.names.index("speed"), HighwayFeatures.names.index("front_headway")
 
     def __init__(self, speed_width: float = 1.25, headway_width: float = 0.3, **kwargs):
         super().__init__(**kwargs)
@@ -273,8 +274,8 @@ class HighwayStyleFeatures(HighwayFeatures):
     def __call__(self, obs: Any, action: Any, next_obs: Any, env=None) -> np.ndarray:
         """Features of the transition that just happened in ``env`` (unwrapped, after the step): ``(24,) float64``."""
         base = super().__call__(obs, action, next_obs, env)
-        speed = base[0] * self.speed_scale
-        headway = base[10] * HEADWAY_CAP_S
+        speed = base[self._SPEED] * self.speed_scale
+        headway = base[self._HEADWAY] * HEADWAY_CAP_S
         return np.concatenate([
             base[self._BASE],
             np.exp(-0.5 * ((speed - self._speed_c) / self.speed_width) ** 2),

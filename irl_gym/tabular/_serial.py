@@ -219,7 +219,7 @@ if HAVE_NUMBA:
 
 def soft_value_iteration(mdp, R: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``V (H, S)``, ``Q (H, A, S)``, ``policy (H, A, S)`` (action-major) for ``R (1 or A, S)`` float64."""
-    T, H, A, S = mdp.transitions, mdp.horizon, mdp.n_actions, mdp.n_states
+    H, A, S = mdp.horizon, mdp.n_actions, mdp.n_states
     lay = layout(mdp)
     # one allocation for the three: with glibc's adaptive thresholds a single large block is reused by the next
     # call instead of being handed back to the kernel and faulted in again (~0.3 ms of 1.5 at S = 1000)

@@ -100,9 +100,10 @@ def plan(job: dict) -> Trajectory:
             return 0.0
         return mscale * float(lane != demo_lanes[t] or sb != demo_speeds[t]) / H
 
-    infeasible = job.get("crash", "absorbing") == "infeasible"
-    if job.get("crash", "absorbing") not in ("absorbing", "infeasible"):
-        raise ValueError(f"plan: job 'crash' must be 'absorbing' or 'infeasible', got {job.get('crash')!r}")
+    crash_mode = job.get("crash", "absorbing")
+    if crash_mode not in ("absorbing", "infeasible"):
+        raise ValueError(f"plan: job 'crash' must be 'absorbing' or 'infeasible', got {crash_mode!r}")
+    infeasible = crash_mode == "infeasible"
     beam = [_Node(0.0, root_env, phi, obs, [], [], [], [])]
     done: list[_Node] = []
     crashed: list[_Node] = []
