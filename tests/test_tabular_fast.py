@@ -60,7 +60,7 @@ def test_layout_holds_every_entry():
     # the transposed (forward) copy: 5 panels of 12 successors, ascending source state-action within each
     assert lay.tpanel_entry.shape == (6,) and lay.tpanel_entry[-1] == mdp.nnz
     tpanel = np.repeat(np.arange(5), np.diff(lay.tpanel_entry))
-    s, a = np.divmod(lay.tsrc.astype(np.int64), 3)
+    a, s = np.divmod(lay.tsrc.astype(np.int64), 50)
     rebuilt = np.zeros((3 * 50, 50))
     np.add.at(rebuilt, (a * 50 + s, tpanel * 12 + lay.tdst), lay.tprob)
     assert np.abs(rebuilt - mdp.transitions.toarray()).max() < 1e-7
@@ -151,3 +151,31 @@ def test_auto_backend_keeps_small_mdps_exact():
     pe, _ = soft_policy(mdp, reward, backend="exact")
     assert np.array_equal(pa, pe)
     assert mdp not in _fast._LAYOUTS
+
+
+def test_parallel_and_serial_kernels_are_cached_apart():
+    # numba's on-disk cache names entries by function and line, not by ``parallel``: when both builds shared one
+    # entry, the "parallel" kernels loaded the serial code and ran on one thread
+    from irl_gym.tabular import _adjoint
+
+    kernels = list(zip(_fast._KERNELS[True], _fast._KERNELS[False])) + [(_adjoint._KERNELS[True], _adjoint._KERNELS[False])]
+    for par, ser in kernels:
+        assert par.targetoptions.get("parallel") and not ser.targetoptions.get("parallel")
+        assert par._cache._cache_file._index_path != ser._cache._cache_file._index_path
+        assert par.py_func.__code__ is ser.py_func.__code__  # the same kernel source
+
+
+def test_packed_layout_blocks_share_the_high_bits():
+    rng = np.random.default_rng(5)
+    S = 3 * 2**_fast.LOW_BITS + 17  # several blocks per panel
+    mdp = random_mdp(S, 2, 3, 2, rng)
+    lay = _fast.build_layout(mdp.transitions, 2)
+    assert lay.code.dtype == np.uint32 and lay.prob.dtype == np.float32
+    assert lay.nbytes < 8.2 * mdp.nnz * 2  # 8 bytes per entry and copy, plus the block tables
+    for entry, base, key in ((lay.block_entry, lay.block_base, lay.succ), (lay.tblock_entry, lay.tblock_base, lay.tsrc)):
+        blk = np.repeat(np.arange(base.shape[0]), np.diff(entry))
+        assert np.all(key >> _fast.LOW_BITS == base[blk].astype(np.int64) >> _fast.LOW_BITS)
+    # (near-)equal panels whose count is a multiple of the thread count: the last one is short by < n_panels states
+    for panel, n in ((lay.panel, lay.n_panels), (lay.tpanel, lay.tpanel_block.shape[0] - 1)):
+        assert n * panel >= S > n * panel - n
+        assert n % _fast.numba.config.NUMBA_NUM_THREADS == 0

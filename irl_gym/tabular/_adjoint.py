@@ -114,7 +114,7 @@ def release(mdp) -> None:
 if HAVE_NUMBA:
     from numba import njit, prange
 
-    from irl_gym.tabular._fast import _exp_neg, _log_pos
+    from irl_gym.tabular._fast import _exp_neg, _log_pos, jit_variant
 
     def _adjoint_step(indptr, succ, prob, R, rstride, phi, per_action, X, c_in, g, Xout, c_out, sums, start, fin,
                       has_next, final, chunk):
@@ -258,7 +258,7 @@ if HAVE_NUMBA:
             out[i] = q[qa[i]] - (m + _log_pos(z))
 
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", fastmath={"contract"})
-    _KERNELS = {par: njit(parallel=par, **_OPTS)(_adjoint_step) for par in (True, False)}
+    _KERNELS = {par: jit_variant(_adjoint_step, par, **_OPTS) for par in (True, False)}
 
 
 def expected_features(

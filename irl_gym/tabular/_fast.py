@@ -21,31 +21,33 @@ these differences:
 Results are deterministic (every sum has a fixed order). Expected feature counts agree with the exact float64
 path to ``~1e-7`` relative (measured 2e-8 to 1e-7 on random MDPs up to ``S = 1e6``; the tests check 1e-5).
 
-Layout (:func:`layout`, built once per MDP and cached with it: ``~22 bytes`` per transition, 330 MB at
+Layout (:func:`layout`, built once per MDP and cached with it: ``~16 bytes`` per transition, 229 MB at
 nnz = 15M). On a random MDP the successors of one step are spread over all ``S`` states with no locality, so a
 row-ordered gather ``V[succ]`` is a random access into an ``8 S``-byte vector (8 MB at ``S = 1e6``, beyond a
 2 MB L2): the cost is cache misses, not arithmetic. Both passes therefore work on *panels* of states whose
 entries are sorted so that the big vector is swept in ascending order (the hardware prefetcher follows it)
-and the random access lands in a panel-sized accumulator that stays in L2:
+and the random access lands in a panel-sized accumulator that stays in L2. Each entry is *packed* into 8 bytes
+(float32 probability, ``uint32`` code = 17-bit accumulator row and the low 15 bits of the swept index, whose
+high bits are stored once per block of entries that share them):
 
-* backward copy: panels of ``P = 2**16 // A`` source states; a panel's entries (all its actions), sorted by
-  successor, each (successor uint32, probability float32, local row ``a * P + i`` uint16), 10 bytes.
-  :func:`_backward_step` gathers the centred float32 next value (4 MB at ``S = 1e6``) into the panel's
-  ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, all in one pass;
-* forward copy: panels of ``TPANEL = 2**17`` *successor* states; entries sorted by source state-action
-  ``s * A + a``, each (source uint32, probability float32, local successor uint32), 12 bytes.
-  :func:`_push_step` gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, state-major; no
+* backward copy: panels of ``P <= 2**16 // A`` source states; a panel's entries (all its actions), sorted by
+  successor. :func:`_backward_step` gathers the centred float32 next value (4 MB at ``S = 1e6``) into the
+  panel's ``A * P`` float64 accumulator (512 KB), adds the reward and writes ``V`` and the policy, in one pass;
+* forward copy: panels of ``<= 2**17`` *successor* states; entries sorted by source state-action ``a * S + s``.
+  :func:`_push_step` gathers ``D[t+1]`` panel by panel from ``x = D[t] pi[t]`` (float32, action-major; no
   scatter, so no atomics and no per-thread copies) and forms the next ``x`` and the counts from it.
 
-Per step at ``S = 1e6, A = 5``, nnz = 15M, that is ~150 MB of entries plus 76 ascending sweeps of the 4 MB value
-vector (~0.3 GB) backward, and ~180 MB of entries plus 8 sweeps of the 20 MB ``x`` (~0.16 GB) forward: about
-0.9 GB per backward + forward step, 46 GB per MaxEnt iteration (``H = 50``). At the ~12 GB/s one core streams
-that is ~3.8 s on one core; the ``<= 2 s`` goal needs both cores of a 2-core machine streaming at full rate.
+Panels are equal in size and their number a multiple of the thread count (:func:`balanced_panel`).
+Per step at ``S = 1e6, A = 5``, nnz = 15M, that is ~120 MB of entries plus ~80 ascending sweeps of the 4 MB value
+vector backward, ~120 MB of entries plus 8 sweeps of the 20 MB ``x`` forward, and the 20 MB policy written and
+read: ``scripts/bench_tabular.py`` measures ~2 s per MaxEnt iteration (``H = 50``) on both cores of the 2-core
+benchmark machine, memory-bound (the unpacked 22-byte layout took ~2.5 s).
 """
 
 from __future__ import annotations
 
 import math
+import types as types_module
 import weakref
 from dataclasses import dataclass, field
 
@@ -61,52 +63,136 @@ try:  # numba is a declared dependency; the exact path works without it
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
 
+LOW_BITS = 15
+"""Low bits of a successor (backward copy) or source state-action (forward copy) kept in an entry's ``uint32``
+code; the high bits are shared by a *block* of consecutive entries (:class:`Layout`). The other
+``32 - LOW_BITS = 17`` bits hold the entry's local accumulator row."""
+LOCAL_MAX = 2 ** (32 - LOW_BITS)
+"""Rows of a panel's accumulator (``A P`` backward, ``tpanel`` forward) an entry code can address: ``2**17``."""
+_LOW_MASK = (1 << LOW_BITS) - 1
+
+
 def panel_size(n_actions: int) -> int:
-    """States per panel: ``2**16 // A`` (the most a uint16 local row allows; accumulator ``8 A P`` = 512 KB)."""
-    return max(1, 2**16 // int(n_actions))
+    """Largest states per backward panel: ``2**16 // A`` (accumulator ``8 A P`` = 512 KB, a quarter of a core's L2
+    here; the 17-bit local row would allow twice that, measured ~5-10 % slower at ``S = 1e6``)."""
+    return max(1, (LOCAL_MAX // 2) // int(n_actions))
 
 
 @dataclass(frozen=True, eq=False)
 class Layout:
-    """Panel-blocked copy of an MDP's transitions (see the module docstring).
+    """Panel-blocked, packed copy of an MDP's transitions (see the module docstring).
+
+    Each entry is 8 bytes: a float32 probability and a ``uint32`` code ``(local << LOW_BITS) | (key & mask)``,
+    where ``key`` is the gathered index (successor backward, source state-action ``a * S + s`` forward) and
+    ``local`` the accumulator row. Within a panel the entries are sorted by ``key``, and runs of entries with the
+    same ``key >> LOW_BITS`` form *blocks*, whose base ``key`` is stored once.
 
     Attributes:
-        panel: ``P``, states per panel; panel ``b`` holds states ``[b P, min((b+1) P, S))``.
-        panel_entry: ``(n_panels + 1,)`` int64 offsets of each panel's entries.
-        succ: ``(nnz,)`` uint32 successor, ascending within a panel; ``prob``: ``(nnz,)`` float32;
-        row: ``(nnz,)`` uint16 local row ``a * P + (s - b P)`` of the entry's state-action.
-        tpanel, tpanel_entry, tsrc, tprob, tdst: the transposed copy for the forward pass: panels of ``tpanel``
-            *successor* states; within one, entries sorted by source state-action ``tsrc = s * A + a``
-            (uint32), with ``tprob`` float32 and ``tdst`` (uint32) the successor's offset in its panel.
+        panel: ``P``, states per backward panel; panel ``b`` holds source states ``[b P, min((b+1) P, S))``.
+        panel_block: ``(n_panels + 1,)`` int64 offsets of each panel's blocks; ``block_entry``
+            ``(n_blocks + 1,)`` int64 entry offsets of the blocks; ``block_base`` ``(n_blocks,)`` uint32 successor
+            base of each block.
+        code: ``(nnz,)`` uint32, local row ``a * P + (s - b P)`` and the successor's low bits; ``prob`` float32.
+        tpanel, tpanel_block, tblock_entry, tblock_base, tcode, tprob: the transposed copy for the forward pass:
+            panels of ``tpanel`` *successor* states; within one, entries sorted by source state-action, the code
+            holding the successor's offset in its panel and the source's low bits.
     """
 
     n_states: int
     n_actions: int
     panel: int
-    panel_entry: np.ndarray
-    succ: np.ndarray
+    panel_block: np.ndarray
+    block_entry: np.ndarray
+    block_base: np.ndarray
+    code: np.ndarray
     prob: np.ndarray
-    row: np.ndarray
     tpanel: int
-    tpanel_entry: np.ndarray
-    tsrc: np.ndarray
+    tpanel_block: np.ndarray
+    tblock_entry: np.ndarray
+    tblock_base: np.ndarray
+    tcode: np.ndarray
     tprob: np.ndarray
-    tdst: np.ndarray
     scratch: dict = field(default_factory=dict, repr=False)
     """Reusable buffers (see :func:`workspace`)."""
 
     @property
     def n_panels(self) -> int:
-        return self.panel_entry.shape[0] - 1
+        return self.panel_block.shape[0] - 1
 
     @property
     def nbytes(self) -> int:
-        return sum(x.nbytes for x in (self.panel_entry, self.succ, self.prob, self.row, self.tpanel_entry,
-                                      self.tsrc, self.tprob, self.tdst))
+        return sum(x.nbytes for x in (self.panel_block, self.block_entry, self.block_base, self.code, self.prob,
+                                      self.tpanel_block, self.tblock_entry, self.tblock_base, self.tcode, self.tprob))
+
+    # decoded views (for inspection and the tests; the kernels read the packed arrays)
+    @property
+    def panel_entry(self) -> np.ndarray:
+        """``(n_panels + 1,)`` entry offsets of the backward panels."""
+        return self.block_entry[self.panel_block]
+
+    @property
+    def succ(self) -> np.ndarray:
+        """``(nnz,)`` successor of each backward entry (ascending within a panel)."""
+        return _decode_key(self.block_entry, self.block_base, self.code)
+
+    @property
+    def row(self) -> np.ndarray:
+        """``(nnz,)`` local row ``a * P + (s - b P)`` of each backward entry."""
+        return self.code >> np.uint32(LOW_BITS)
+
+    @property
+    def tpanel_entry(self) -> np.ndarray:
+        return self.tblock_entry[self.tpanel_block]
+
+    @property
+    def tsrc(self) -> np.ndarray:
+        """``(nnz,)`` source state-action ``a * S + s`` of each forward entry (ascending within a panel)."""
+        return _decode_key(self.tblock_entry, self.tblock_base, self.tcode)
+
+    @property
+    def tdst(self) -> np.ndarray:
+        """``(nnz,)`` successor offset in its forward panel."""
+        return self.tcode >> np.uint32(LOW_BITS)
 
 
-TPANEL = 2**17
-"""Successor states per forward panel (float64 accumulator: 1 MB)."""
+def _decode_key(block_entry, block_base, code) -> np.ndarray:
+    base = np.repeat(block_base.astype(np.int64), np.diff(block_entry))
+    return base + (code & np.uint32(_LOW_MASK)).astype(np.int64)
+
+
+def _pack(panel_of: np.ndarray, key: np.ndarray, local: np.ndarray, prob: np.ndarray, n_panels: int):
+    """Sort entries by ``(panel, key)`` (stable) and pack them: ``(panel_block, block_entry, block_base, code,
+    prob32)`` (see :class:`Layout`)."""
+    n_keys = int(key.max()) + 1 if key.size else 1
+    order = np.argsort(panel_of * n_keys + key, kind="stable")
+    key, panel_of = key[order], panel_of[order]
+    code = (local[order].astype(np.uint32) << np.uint32(LOW_BITS)) | (key & _LOW_MASK).astype(np.uint32)
+    prob32 = prob[order].astype(np.float32)
+    hi = key >> LOW_BITS
+    new_block = np.ones(key.shape[0], dtype=bool)
+    new_block[1:] = (hi[1:] != hi[:-1]) | (panel_of[1:] != panel_of[:-1])
+    starts = np.flatnonzero(new_block)
+    block_entry = np.concatenate([starts, [key.shape[0]]]).astype(np.int64)
+    block_base = (hi[starts] << LOW_BITS).astype(np.uint32)
+    panel_block = np.searchsorted(panel_of[starts], np.arange(n_panels + 1)).astype(np.int64)
+    return panel_block, block_entry, block_base, code, prob32
+
+
+TPANEL = LOCAL_MAX
+"""Successor states per forward panel: ``2**17`` (float64 accumulator: 1 MB)."""
+
+
+def balanced_panel(n_states: int, largest: int) -> int:
+    """A panel size ``<= largest`` that splits ``n_states`` into equal panels, their number a multiple of numba's
+    thread count (the parallel loops hand each thread a contiguous run of panels: a short last panel or an odd
+    count would leave a thread idle at each step's barrier). Sizes do not change any result: a row's sum runs
+    in the same order whatever the panel holding it."""
+    S = max(int(n_states), 1)
+    n = -(-S // largest)
+    threads = numba.config.NUMBA_NUM_THREADS if HAVE_NUMBA else 1
+    if n > 1 or S >= largest // 2:
+        n = -(-n // threads) * threads
+    return -(-S // n)
 
 
 def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: int | None = None) -> Layout:
@@ -116,36 +202,27 @@ def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: 
     """
     T = transitions
     A, S = int(n_actions), T.shape[1]
-    P = min(panel_size(A), max(S, 1)) if panel is None else int(panel)
-    if not 1 <= P * A <= 2**16:
-        raise ValueError(f"panel * n_actions must lie in [1, 65536], got {P} * {A}")
-    P2 = min(TPANEL, max(S, 1)) if tpanel is None else int(tpanel)
+    if A * S >= 2**32:
+        raise ValueError(f"the fast backend indexes state-actions in 32 bits: S * A must be < 2**32, got {S} * {A}")
+    P = balanced_panel(S, panel_size(A)) if panel is None else int(panel)
+    if not 1 <= P * A <= LOCAL_MAX:
+        raise ValueError(f"panel * n_actions must lie in [1, {LOCAL_MAX}], got {P} * {A}")
+    P2 = balanced_panel(S, TPANEL) if tpanel is None else int(tpanel)
+    if not 1 <= P2 <= LOCAL_MAX:
+        raise ValueError(f"tpanel must lie in [1, {LOCAL_MAX}], got {P2}")
     lens = np.diff(T.indptr)
     r = np.repeat(np.arange(A * S, dtype=np.int64), lens)  # CSR row a*S + s of each entry
     a, s = np.divmod(r, S)
     del r
     col = T.indices.astype(np.int64)
     # backward copy: panels of P source states, entries by successor
-    panel = s // P
-    order = np.argsort(panel * S + col, kind="stable")
-    row = (a * P + (s - panel * P)).astype(np.uint16)[order]
-    n_panels = -(-S // P)
-    panel_entry = np.searchsorted(panel[order], np.arange(n_panels + 1)).astype(np.int64)
-    del panel
-    succ = col[order].astype(np.uint32)  # unsigned: no negative-index wraparound test in the loops
-    prob = T.data[order].astype(np.float32)
-    # forward copy: panels of P2 successor states, entries by source state-action s*A + a
-    src = s * A + a
-    del a, s
+    panel_of = s // P
+    back = _pack(panel_of, col, a * P + (s - panel_of * P), T.data, -(-S // P))
+    del panel_of
+    # forward copy: panels of P2 successor states, entries by source state-action a*S + s
     tp = col // P2
-    order = np.argsort(tp * (A * S) + src, kind="stable")
-    n_tp = -(-S // P2)
-    tpanel_entry = np.searchsorted(tp[order], np.arange(n_tp + 1)).astype(np.int64)
-    tdst = (col - tp * P2).astype(np.uint32)[order]
-    del tp, col
-    tsrc = src[order].astype(np.uint32)
-    tprob = T.data[order].astype(np.float32)
-    return Layout(S, A, P, panel_entry, succ, prob, row, P2, tpanel_entry, tsrc, tprob, tdst)
+    fwd = _pack(tp, a * S + s, col - tp * P2, T.data, -(-S // P2))
+    return Layout(S, A, P, *back, P2, *fwd)
 
 
 _LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -181,6 +258,22 @@ def workspace(lay: Layout, shape: tuple, dtype) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------- kernels
+def jit_variant(fn, parallel: bool, **options):
+    """``njit(parallel=parallel, **options)(fn)``, with the parallel build cached apart from the serial one.
+
+    numba's on-disk cache (``cache=True``) names its entries by the function's qualified name and line and
+    keys them by signature, not by ``parallel``: a serial and a parallel build of one function share an
+    entry, so whichever was compiled first is loaded for both, and the "parallel" kernels ran on one thread.
+    The parallel build is therefore made from a copy of ``fn`` named ``<qualname>__parallel``.
+    """
+    if parallel:
+        copy = types_module.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__, fn.__closure__)
+        copy.__qualname__ = fn.__qualname__ + "__parallel"
+        copy.__doc__, copy.__module__ = fn.__doc__, fn.__module__
+        fn = copy
+    return njit(parallel=parallel, **options)(fn)
+
+
 if HAVE_NUMBA:
 
     @intrinsic
@@ -197,6 +290,8 @@ if HAVE_NUMBA:
 
         return types.int64(types.float64), codegen
 
+    _LB = np.uint32(LOW_BITS)
+    _LOW_MASK_U = np.uint32(_LOW_MASK)
     _LOG2E = 1.4426950408889634
     _LN2HI = 6.93147180369123816490e-01
     _LN2LO = 1.90821492927058770002e-10
@@ -254,14 +349,15 @@ if HAVE_NUMBA:
         for i in range(z.shape[0]):
             out_z[i] = _log_pos(z[i])
 
-    def _backward_step(P, panel_entry, succ, prob, row, R, rstride, w, c, g, pol, vout, wout, c_out, vsum):
+    def _backward_step(P, panel_block, block_entry, block_base, code, prob, R, rstride, w, c, g, pol, vout, wout,
+                       c_out, vsum):
         """One soft backup. ``Q = R + g * (T w + c)`` with ``w`` the next value minus its centre ``c`` in float32
         (``w`` empty: ``Q = R``); ``vout = logsumexp_a Q`` (float64), ``pol[a] = exp(Q[a] - vout)``,
         ``wout = vout - c_out`` (float32) and ``vsum[b]`` the sum of ``vout`` over panel ``b``."""
         A, S = pol.shape
         has_next = w.shape[0] > 0
         gc = g * c if has_next else 0.0
-        for b in prange(panel_entry.shape[0] - 1):
+        for b in prange(panel_block.shape[0] - 1):
             s0 = b * P
             n = min(P, S - s0)
             q = np.zeros((A, P))
@@ -269,8 +365,11 @@ if HAVE_NUMBA:
             m = np.empty(P)
             z = np.zeros(P)
             if has_next:
-                for e in range(panel_entry[b], panel_entry[b + 1]):
-                    qf[row[e]] += prob[e] * w[succ[e]]
+                for k in range(panel_block[b], panel_block[b + 1]):
+                    base = np.int64(block_base[k])  # (no slicing here: a view's refcount is shared by the threads)
+                    for e in range(block_entry[k], block_entry[k + 1]):
+                        ce = code[e]
+                        qf[ce >> _LB] += prob[e] * w[base + (ce & _LOW_MASK_U)]
             for i in range(n):
                 m[i] = -np.inf
             for a in range(A):
@@ -309,62 +408,60 @@ if HAVE_NUMBA:
                     pa[s0 + i] = q[a, i] * z[i]
 
     def _mix_step(pol, d, x, counts):
-        """``x[s*A + a] = D[t, s] pi[t, s, a]`` (float32, 0 below 1e-37) and ``counts +=`` it (float64, 0 below
-        1e-250; ``counts`` ``(A, S)``, or one row: summed over actions). Only for ``t = 0``: later steps are
-        fused into :func:`_push_step`."""
+        """``x[a*S + s] = D[t, s] pi[t, s, a]`` (float32, action-major, 0 below 1e-37) and ``counts +=`` it (float64,
+        0 below 1e-250; ``counts`` ``(A, S)``, or one row: summed over actions, in action order). Only for
+        ``t = 0``: later steps are fused into :func:`_push_step`."""
         A, S = pol.shape
-        per_action = counts.shape[0] > 1
         n_chunks = (S + 4095) // 4096
         for c in prange(n_chunks):
-            for s in range(c * 4096, min(S, (c + 1) * 4096)):
-                ds = d[s]
-                tot = 0.0
-                for a in range(A):
-                    xa = ds * pol[a, s]
-                    xa = xa if xa > 1e-250 else 0.0  # no subnormals (slow) downstream
-                    x[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
-                    if per_action:
-                        counts[a, s] += xa
-                    else:
-                        tot += xa
-                if not per_action:
-                    counts[0, s] += tot
+            s0 = c * 4096
+            _mix_rows(pol, d, s0, min(4096, S - s0), s0, x, counts)
 
-    def _push_step(P2, tpanel_entry, tsrc, tprob, tdst, x, pol_next, x_next, counts):
-        """``D[t+1, s'] = sum_{s, a} x[s*A + a] P(s'|s, a)``, one successor panel per task (a gather: no races),
-        then, while the panel is in cache, :func:`_mix_step` for ``t+1``: ``x_next`` and ``counts``."""
-        A, S = pol_next.shape
+    @njit(inline="always", fastmath={"contract"})
+    def _mix_rows(pol, d, s0, n, d0, x, counts):
+        """:func:`_mix_step` for states ``s0 .. s0+n-1`` with ``D`` at ``d[d0 + i]``; action-outer loops, so that
+        the state loops vectorise."""
+        A, S = pol.shape
         per_action = counts.shape[0] > 1
-        for b in prange(tpanel_entry.shape[0] - 1):
+        tot = np.zeros(1 if per_action else n)
+        for a in range(A):
+            pa = pol[a]
+            xo = a * S + s0
+            for i in range(n):
+                xa = d[d0 + i] * pa[s0 + i]
+                xa = xa if xa > 1e-250 else 0.0  # no subnormals (slow) downstream
+                x[xo + i] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
+                if per_action:
+                    counts[a, s0 + i] += xa
+                else:
+                    tot[i] += xa
+        if not per_action:
+            for i in range(n):
+                counts[0, s0 + i] += tot[i]
+
+    def _push_step(P2, tpanel_block, tblock_entry, tblock_base, tcode, tprob, x, pol_next, x_next, counts):
+        """``D[t+1, s'] = sum_{s, a} x[a*S + s] P(s'|s, a)``, one successor panel per task (a gather: no races),
+        then, while the panel is in cache, :func:`_mix_step` for ``t+1``: ``x_next`` and ``counts``."""
+        S = pol_next.shape[1]
+        for b in prange(tpanel_block.shape[0] - 1):
             s0 = b * P2
             n = min(P2, S - s0)
             acc = np.zeros(P2)
-            for e in range(tpanel_entry[b], tpanel_entry[b + 1]):
-                acc[tdst[e]] += x[tsrc[e]] * tprob[e]
-            for i in range(n):
-                s = s0 + i
-                ds = acc[i]
-                tot = 0.0
-                for a in range(A):
-                    xa = ds * pol_next[a, s]
-                    xa = xa if xa > 1e-250 else 0.0
-                    x_next[s * A + a] = xa if xa > 1e-37 else 0.0  # float32: stay above its subnormals
-                    if per_action:
-                        counts[a, s] += xa
-                    else:
-                        tot += xa
-                if not per_action:
-                    counts[0, s] += tot
+            for k in range(tpanel_block[b], tpanel_block[b + 1]):
+                base = np.int64(tblock_base[k])
+                for e in range(tblock_entry[k], tblock_entry[k + 1]):
+                    ce = tcode[e]
+                    acc[ce >> _LB] += x[base + (ce & _LOW_MASK_U)] * tprob[e]
+            _mix_rows(pol_next, acc, s0, n, 0, x_next, counts)
 
     # fused multiply-add only (no reassociation, no finite-math assumptions): results stay deterministic
     _FM = {"contract"}
     # a parallel and a serial build of each step: below PARALLEL_MIN_NNZ the thread start-up and barrier
     # (which can take milliseconds on a loaded machine) would cost more than the step itself
     _KERNELS = {
-        par: (
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_backward_step),
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_mix_step),
-            njit(parallel=par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)(_push_step),
+        par: tuple(
+            jit_variant(f, par, cache=True, boundscheck=False, error_model="numpy", fastmath=_FM)
+            for f in (_backward_step, _mix_step, _push_step)
         )
         for par in (True, False)
     }
@@ -375,11 +472,11 @@ PARALLEL_MIN_NNZ = 2**20
 
 # ------------------------------------------------------------------------------------------- drivers
 def _args(lay: Layout) -> tuple:
-    return lay.panel, lay.panel_entry, lay.succ, lay.prob, lay.row
+    return lay.panel, lay.panel_block, lay.block_entry, lay.block_base, lay.code, lay.prob
 
 
 def _parallel(lay: Layout, parallel: bool | None) -> bool:
-    return lay.succ.shape[0] >= PARALLEL_MIN_NNZ if parallel is None else bool(parallel)
+    return lay.code.shape[0] >= PARALLEL_MIN_NNZ if parallel is None else bool(parallel)
 
 
 def backward(
@@ -434,7 +531,7 @@ def forward(
     A, S = lay.n_actions, lay.n_states
     H = pol.shape[0]
     _, mix, push = _KERNELS[_parallel(lay, parallel)]
-    tp = (lay.tpanel, lay.tpanel_entry, lay.tsrc, lay.tprob, lay.tdst)
+    tp = (lay.tpanel, lay.tpanel_block, lay.tblock_entry, lay.tblock_base, lay.tcode, lay.tprob)
     x, x_next = np.empty(S * A, dtype=np.float32), np.empty(S * A, dtype=np.float32)
     counts = np.zeros((A if per_action else 1, S))
     mix(np.ascontiguousarray(pol[0]), np.asarray(start, dtype=np.float64), x, counts)
