@@ -64,13 +64,17 @@ def bench_vs_imitation(args, rng) -> None:
     if not has_imitation(args.venv):
         print(f"(skipped: no imitation 1.0.1 venv at {args.venv}; run scripts/crosscheck_imitation.py to build it)")
         return
-    print(f"{'S':>6} {'nnz':>9} {'imitation s':>12} {'ours s':>9} {'speed-up':>9} {'max|dV|':>9} {'max|dD|':>9} "
-          f"{'scipy s':>9} {'scipy x':>8} {'eng|dV|':>9} {'eng|dD|':>9}")
+    print("'imitation s': the peer with its default BLAS threads (all cores); 'imit 1-thr': one thread, like our "
+          "serial engine; 'speed-up' and '1-thr x' are the two ratios.")
+    print(f"{'S':>6} {'nnz':>9} {'imitation s':>12} {'imit 1-thr':>11} {'ours s':>9} {'speed-up':>9} {'1-thr x':>8} "
+          f"{'max|dV|':>9} {'max|dD|':>9} {'scipy s':>9} {'scipy x':>8} {'eng|dV|':>9} {'eng|dD|':>9}")
     for S in args.imitation_sizes:
         mdp = random_mdp(S, args.actions, args.branch, args.horizon, rng)
         reward = rng.standard_normal(S)
         repeat = 5 if S <= 1000 else 1
         peer = run_imitation(args.venv, mdp.to_dense(), mdp.initial_dist, reward, args.horizon, 1.0, repeat=repeat)
+        peer1 = run_imitation(args.venv, mdp.to_dense(), mdp.initial_dist, reward, args.horizon, 1.0, repeat=repeat,
+                              threads=1)
 
         def ours(engine="auto"):
             V, _, pi = soft_value_iteration(mdp, reward, engine=engine)
@@ -82,8 +86,9 @@ def bench_vs_imitation(args, rng) -> None:
         t_scipy = best_time(lambda: ours("scipy"), 20)
         V, D = ours()
         Vs, Ds = ours("scipy")
-        t_peer = float(peer["seconds"])
-        print(f"{S:>6} {mdp.nnz:>9} {t_peer:>12.3f} {t_ours:>9.4f} {t_peer / t_ours:>8.0f}x "
+        t_peer, t_peer1 = float(peer["seconds"]), float(peer1["seconds"])
+        print(f"{S:>6} {mdp.nnz:>9} {t_peer:>12.3f} {t_peer1:>11.3f} {t_ours:>9.4f} {t_peer / t_ours:>8.0f}x "
+              f"{t_peer1 / t_ours:>7.0f}x "
               f"{np.abs(V - peer['V']).max():>9.1e} {np.abs(D - peer['D']).max():>9.1e} "
               f"{t_scipy:>9.4f} {t_peer / t_scipy:>7.0f}x {np.abs(V - Vs).max():>9.1e} {np.abs(D - Ds).max():>9.1e}")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
 import subprocess
 import sys
@@ -37,13 +38,18 @@ def ensure_venv(venv: pathlib.Path) -> None:
 
 
 def run_imitation(venv: pathlib.Path, transition: np.ndarray, initial_dist: np.ndarray, reward: np.ndarray,
-                  horizon: int, discount: float, repeat: int = 1) -> dict[str, np.ndarray]:
-    """imitation's V, Q, pi, D, D_cum and its best time (``seconds``) on the given dense MDP."""
+                  horizon: int, discount: float, repeat: int = 1, threads: int | None = None) -> dict[str, np.ndarray]:
+    """imitation's V, Q, pi, D, D_cum and its best time (``seconds``) on the given dense MDP.
+
+    ``threads``: BLAS / OpenMP threads of the peer process (``None``: its defaults, i.e. all cores)."""
+    env = dict(os.environ)
+    if threads is not None:
+        env.update({k: str(int(threads)) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")})
     with tempfile.TemporaryDirectory() as tmp:
         inp, out = pathlib.Path(tmp, "in.npz"), pathlib.Path(tmp, "out.npz")
         np.savez(inp, transition=transition, initial_dist=initial_dist, reward=reward,
                  horizon=horizon, discount=discount)
         subprocess.run([str(venv_python(venv)), str(SIDE_SCRIPT), str(inp), str(out), "--repeat", str(repeat)],
-                       check=True)
+                       check=True, env=env)
         with np.load(out) as data:
             return {k: data[k] for k in data.files}
