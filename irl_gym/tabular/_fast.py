@@ -366,7 +366,8 @@ if HAVE_NUMBA:
             z = np.zeros(P)
             if has_next:
                 for k in range(panel_block[b], panel_block[b + 1]):
-                    base = np.int64(block_base[k])  # (no slicing here: a view's refcount is shared by the threads)
+                    # unsigned: no wraparound test per load; no slicing: a view's refcount is shared by the threads
+                    base = np.uint64(block_base[k])
                     for e in range(block_entry[k], block_entry[k + 1]):
                         ce = code[e]
                         qf[ce >> _LB] += prob[e] * w[base + (ce & _LOW_MASK_U)]
@@ -448,7 +449,7 @@ if HAVE_NUMBA:
             n = min(P2, S - s0)
             acc = np.zeros(P2)
             for k in range(tpanel_block[b], tpanel_block[b + 1]):
-                base = np.int64(tblock_base[k])
+                base = np.uint64(tblock_base[k])
                 for e in range(tblock_entry[k], tblock_entry[k + 1]):
                     ce = tcode[e]
                     acc[ce >> _LB] += x[base + (ce & _LOW_MASK_U)] * tprob[e]
