@@ -99,13 +99,14 @@ def horizon_of(env_config: dict | None) -> int:
     return int(round(duration * freq))
 
 
-def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int):
+def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int,
+                 scale: float = 1.0):
     def make():
         from irl_gym.highway.env import make_highway_env
         from wrappers import LearnedReward
 
         env = make_highway_env(env_config)
-        env = LearnedReward(env, reward_dict, terminal=terminal, gamma=gamma, horizon=horizon)
+        env = LearnedReward(env, reward_dict, terminal=terminal, gamma=gamma, horizon=horizon, scale=scale)
         env.reset(seed=seed)
         return env
 
@@ -138,6 +139,25 @@ class TrainConfig:
             module docstring) or ``"plain"`` (the terminal step's own reward).
         eval_every: steps between style evaluations (0: none); ``eval_seeds`` are the held-out seeds.
         checkpoint_every: steps between checkpoints (0: none).
+        demos: a demonstration dataset (Minari path/id, e.g. the expert demos the reward was learned from) to
+            prefill a DQN's replay buffer with before ``learn`` (DQfD-style, the SB3 agent itself unmodified):
+            each demo is replayed from its reset seed in the training env, its transitions relabelled by the
+            learned reward with the same terminal valuation as the agent's own (see
+            :func:`demo_transitions`), and added with ``replay_buffer.add``. Needs the demos' env config
+            (``env_config``), since replaying checks that the observations match. ``None`` (default): none.
+            A :class:`irl_gym.demos.Demonstrations` object is taken as is.
+        crash_risk: the crash risk ``q`` in (0, 1) the agent may accept for a gain in reward (needs ``demos``
+            and ``terminal`` resolving to ``"infeasible"``); ``None`` (default): the reward's own
+            ``crash_reward``. See :func:`crash_reward_for_risk`: the crash is made worth
+            ``lo - (hi - lo)(1 - q)/q`` per step (``lo``, ``hi``: the demos' per-step learned rewards), so a
+            gamble that risks a crash with probability ``q`` or more is not worth any gain over the effective
+            horizon; the reward's ``crash_reward`` (``q`` = 1/2 over the learner's support) stays the cap.
+        demo_prefill: with ``demos``, prefill the replay buffer with them (default); ``False``: the demos only
+            set ``crash_risk``'s crash value.
+        reward_scale: a positive factor on the reward the agent is trained on (terminal valuation and demo
+            transitions included; it leaves the optimal policy unchanged), ``"huber"`` (DQN only: the factor of
+            :func:`huber_reward_scale`, which keeps every return inside the quadratic zone of DQN's Huber TD
+            loss so that a crash risk moves the Q-value by its expected cost) or ``None`` (default: 1).
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -155,6 +175,10 @@ class TrainConfig:
     eval_seeds: tuple[int, ...] = (200, 201, 202)
     checkpoint_every: int = 10_000
     net_arch: tuple[int, ...] = tuple(NET_ARCH)
+    demos: Any = None
+    crash_risk: float | None = None
+    demo_prefill: bool = True
+    reward_scale: float | str | None = None
     torch_threads: int | None = 1
 
 
@@ -184,7 +208,29 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     out.mkdir(parents=True, exist_ok=True)
     hyper = dict(DQN_DEFAULTS if cfg.algo == "dqn" else PPO_DEFAULTS)
     H = horizon_of(cfg.env_config)
-    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i) for i in range(cfg.n_envs)]
+    trans, crash_info = None, {}
+    if cfg.crash_risk is not None and cfg.demos is None:
+        raise ValueError("crash_risk needs demos (their per-step rewards set the crash's value)")
+    if cfg.demos is not None:
+        if cfg.algo != "dqn" and cfg.demo_prefill:
+            raise ValueError("demos prefill an off-policy replay buffer: only algo='dqn' takes them")
+        from irl_gym import demos as demos_mod
+
+        d = demos_mod.load(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else cfg.demos
+        if cfg.crash_risk is not None:
+            if terminal != "infeasible":
+                raise ValueError(f"crash_risk sets the crash value of terminal='infeasible', got terminal={terminal!r}")
+            steps_r = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal="plain")["rewards"]
+            crash_info = {"crash_risk": float(cfg.crash_risk), "crash_reward_learned": float(reward.crash_reward)}
+            reward.crash_reward = crash_reward_for_risk(reward.crash_reward, steps_r, cfg.crash_risk)
+            crash_info["crash_reward"] = float(reward.crash_reward)
+        if cfg.demo_prefill:
+            trans = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal=terminal)
+    scale = resolve_reward_scale(cfg.reward_scale, cfg.algo, reward, terminal, hyper["gamma"],
+                                 None if trans is None else trans["rewards"])
+    if trans is not None and scale != 1.0:
+        trans = dict(trans, rewards=trans["rewards"] * scale)
+    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
@@ -193,6 +239,9 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         hyper["n_steps"] = max(hyper["n_steps"] // cfg.n_envs, 16)
     model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=list(cfg.net_arch)), seed=cfg.seed, verbose=0,
                 tensorboard_log=str(out / "tb"), device="cpu", **hyper)
+    n_demo = 0
+    if trans is not None:
+        n_demo = prefill_replay_buffer(model, trans)
     style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward)
     callbacks = [style_cb]
     if cfg.checkpoint_every:
@@ -217,8 +266,144 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
         "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed, "terminal": terminal, "hyperparameters": hyper,
         "net_arch": list(cfg.net_arch),
-    })
+    } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
+         if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
+
+
+def huber_reward_scale(reward, terminal: str, gamma: float, step_rewards=None, delta: float = 1.0) -> float:
+    """A reward factor that keeps every discounted return within ``delta / 2`` in magnitude.
+
+    Why. SB3's DQN fits Q with the Huber (smooth L1) loss, ``delta = 1``. For a TD target that is ``a``
+    (driving on) with probability ``1 - p`` and a crash value ``b`` with ``|b - a| >> delta`` otherwise, the
+    Huber minimiser is ``a - delta p/(1 - p)`` — a median-like estimate that moves by less than ``delta`` for
+    any ``p < 1/2`` *whatever the crash costs*. A crash risk then barely lowers Q: an agent on a learned
+    highway reward (crash worth ~-38 at gamma 0.8, steps ~+1) kept Q ≈ 4 for an action that rear-ends the
+    car ahead, and raising the crash cost changed nothing. Scaling all rewards by ``kappa`` (a positive factor:
+    the optimal policy is unchanged) so that ``|Q| <= delta / 2`` everywhere keeps every TD error within
+    ``delta``, where the Huber loss is the squared loss and Q is the mean — the expected crash cost.
+
+    Rule: ``kappa = delta (1 - gamma) / (2 m)``, with ``m`` the largest per-step magnitude the agent can be
+    paid: ``|crash_reward|`` (``terminal="infeasible"``: the crash step pays ``crash_reward * sum gamma^k``,
+    at most ``|crash_reward| / (1 - gamma)``) and ``max |step_rewards|`` (e.g. the demos' per-step rewards).
+
+    Raises:
+        ValueError: neither a crash reward (with ``terminal="infeasible"``) nor step rewards to bound by.
+    """
+    if not 0 < gamma < 1:
+        raise ValueError(f"huber_reward_scale needs 0 < gamma < 1, got {gamma}")
+    mags = []
+    if terminal == "infeasible" and getattr(reward, "crash_reward", None) is not None:
+        mags.append(abs(float(reward.crash_reward)))
+    if step_rewards is not None and len(step_rewards):
+        mags.append(float(np.max(np.abs(step_rewards))))
+    if not mags or max(mags) <= 0:
+        raise ValueError("reward_scale='huber' needs a reward with crash_reward (terminal 'infeasible') or demos to bound "
+                         "the per-step reward by")
+    return float(delta * (1.0 - gamma) / (2.0 * max(mags)))
+
+
+def resolve_reward_scale(reward_scale, algo: str, reward, terminal: str, gamma: float, step_rewards=None) -> float:
+    """The factor :class:`TrainConfig` ``reward_scale`` stands for."""
+    if reward_scale is None:
+        return 1.0
+    if reward_scale == "huber":
+        if algo != "dqn":
+            raise ValueError("reward_scale='huber' is for DQN (its Huber TD loss); pass a number for other algorithms")
+        return huber_reward_scale(reward, terminal, gamma, step_rewards)
+    if isinstance(reward_scale, str):
+        raise ValueError(f"reward_scale must be a positive number, 'huber' or None, got {reward_scale!r}")
+    x = float(reward_scale)
+    if not (np.isfinite(x) and x > 0):
+        raise ValueError(f"reward_scale must be positive, got {reward_scale!r}")
+    return x
+
+
+def crash_reward_for_risk(crash_reward: float, step_rewards, risk: float) -> float:
+    """The per-step crash value that makes a crash risk of ``risk`` or more never worth taking.
+
+    Rule. A risky action may gain at most ``s = hi - lo`` per step over a safe one (``lo``, ``hi``: the
+    lowest and highest per-step reward of the feasible driving ``step_rewards``, e.g. the demos'), over the
+    effective horizon ``1/(1 - gamma)``. If it ends in a crash with probability ``q``, and a crash is
+    worth ``c`` per step from then on (``terminal="infeasible"``), it loses at least ``q (lo - c)`` per step
+    of that horizon against driving on safely. The gamble is not worth it once ``q (lo - c) >= (1 - q) s``,
+    so setting ``c = lo - s (1 - q)/q`` rules out every gamble with crash probability ``>= q`` (the
+    discount factors cancel). ``q = 1/2`` gives ``lo - s``, :func:`irl_gym.trajectory.learn.crash_reward_of`'s
+    rule over the learner's support: that crash value still lets an agent accept up to even odds of
+    crashing. The result is capped at ``crash_reward`` (a crash is never made cheaper than the learner
+    valued it).
+
+    Args:
+        crash_reward: the reward's own ``crash_reward``.
+        step_rewards: per-step learned rewards of crash-free driving (at least one).
+        risk: ``q`` in (0, 1).
+    """
+    q = float(risk)
+    if not 0.0 < q < 1.0:
+        raise ValueError(f"crash_risk must be in (0, 1), got {risk!r}")
+    r = np.asarray(step_rewards, dtype=np.float64)
+    if r.size == 0 or not np.all(np.isfinite(r)):
+        raise ValueError("crash_reward_for_risk needs finite per-step rewards of crash-free driving")
+    lo, hi = float(r.min()), float(r.max())
+    return float(min(float(crash_reward), lo - (hi - lo) * (1.0 - q) / q))
+
+
+def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, horizon: int, terminal: str) -> dict[str, np.ndarray]:
+    """The demos' transitions as the training env would have produced them, for a replay buffer.
+
+    Each episode is replayed from its reset seed (and options) in ``LearnedReward(make_highway_env(env_config),
+    reward, terminal=terminal, gamma=gamma, horizon=horizon)`` — exactly the agent's training env — stepping
+    the recorded actions, so each transition carries the learned reward (with the agent's crash valuation)
+    and SB3's done / timeout flags (a time-limit end is a timeout, bootstrapped; a crash is a true terminal).
+
+    Returns ``{"obs", "next_obs", "actions", "rewards", "dones", "timeouts"}`` arrays, one row per step.
+
+    Raises:
+        ValueError: an episode has no seed, or its replayed observations differ from the recorded ones (the
+            env config is not the demos').
+    """
+    from irl_gym.highway.env import make_highway_env
+    from wrappers import LearnedReward
+
+    env = LearnedReward(make_highway_env(env_config), reward, terminal=terminal, gamma=gamma, horizon=horizon)
+    rows: dict[str, list] = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "dones", "timeouts")}
+    try:
+        for ep in demos:
+            if ep.seed is None:
+                raise ValueError(f"demo episode {ep.id} has no reset seed: it cannot be replayed")
+            obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
+            for t, a in enumerate(np.asarray(ep.actions).astype(int).ravel()):
+                if not np.allclose(obs, ep.observations[t], atol=1e-5):
+                    raise ValueError(f"demo episode {ep.id} step {t}: the replayed observation differs from the recorded "
+                                     "one; train with the demos' env config (--env-config)")
+                nxt, r, te, tr, _ = env.step(int(a))
+                rows["obs"].append(obs)
+                rows["next_obs"].append(nxt)
+                rows["actions"].append(int(a))
+                rows["rewards"].append(float(r))
+                rows["dones"].append(bool(te or tr))
+                rows["timeouts"].append(bool(tr and not te))
+                obs = nxt
+                if te or tr:
+                    break
+    finally:
+        env.close()
+    return {k: np.asarray(v) for k, v in rows.items()}
+
+
+def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:
+    """Add ``transitions`` (:func:`demo_transitions`) to an SB3 off-policy ``model.replay_buffer`` before
+    ``learn`` (``n_envs`` rows per ``add``, as the buffer stores them; a remainder that does not fill a row is
+    dropped). Returns the number of transitions added."""
+    buf = model.replay_buffer
+    n_envs = buf.n_envs
+    n = (len(transitions["rewards"]) // n_envs) * n_envs
+    for i in range(0, n, n_envs):
+        sl = slice(i, i + n_envs)
+        infos = [{"TimeLimit.truncated": bool(x)} for x in transitions["timeouts"][sl]]
+        buf.add(transitions["obs"][sl], transitions["next_obs"][sl], transitions["actions"][sl].reshape(n_envs, 1),
+                transitions["rewards"][sl].astype(np.float32), transitions["dones"][sl].astype(np.float32), infos)
+    return n
 
 
 def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None) -> pathlib.Path:

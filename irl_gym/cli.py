@@ -202,6 +202,15 @@ class RLAlgo(str, Enum):
     ppo = "ppo"
 
 
+def _reward_scale_option(value: str | None):
+    if value is None or value == "huber":
+        return value
+    try:
+        return float(value)
+    except ValueError:
+        raise typer.BadParameter(f"--reward-scale must be 'huber' or a positive number, got {value!r}") from None
+
+
 @app.command()
 def train(
     reward_file: pathlib.Path = typer.Argument(..., help="A learned reward (.npz from irl-gym learn)."),
@@ -213,6 +222,9 @@ def train(
     seed: int = typer.Option(0, help="Seed of SB3 and the envs."),
     terminal: str = typer.Option("auto", help="Crash valuation: auto (infeasible for rewards learned with crashes infeasible, else absorbing), infeasible (crash worth the reward's crash_reward to the horizon), absorbing (the stopped crash state persists to the horizon) or plain."),
     eval_every: int = typer.Option(5_000, min=0, help="Steps between style evaluations on held-out seeds (0: none)."),
+    demos: Optional[str] = typer.Option(None, help="DQN only: prefill the replay buffer with these demonstrations (Minari dataset), replayed in the training env and relabelled by the learned reward (DQfD-style; needs the demos' env config)."),
+    reward_scale: Optional[str] = typer.Option(None, help="Factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.agents.huber_reward_scale). Default: 1."),
+    crash_risk: Optional[float] = typer.Option(None, help="With --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), capped at the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""
     from irl_gym.agents import TrainConfig, train_agent
@@ -223,7 +235,9 @@ def train(
         if report.is_file():
             cfg = json.loads(report.read_text()).get("env_config")
     path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
-                                                     terminal=terminal, eval_every=eval_every), progress=True)
+                                                     terminal=terminal, eval_every=eval_every, demos=demos,
+                                                     crash_risk=crash_risk, reward_scale=_reward_scale_option(reward_scale)),
+                           progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 
 

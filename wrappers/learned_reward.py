@@ -94,6 +94,9 @@ class LearnedReward(
             ``crash_reward * sum_{k=0}^{H-n} gamma^k`` — below what any crash-free continuation earns.
         gamma: the agent's discount (for ``"absorbing"`` / ``"infeasible"``).
         horizon: the episode length in steps ``H`` (for ``"absorbing"``).
+        scale: a positive factor on the reward the agent gets, terminal valuation included (default 1). It
+            leaves the optimal policy unchanged; :func:`irl_gym.agents.huber_reward_scale` uses it to keep
+            returns inside the quadratic zone of DQN's Huber loss.
 
     ``info["features"]`` holds the step's feature vector, ``info["learned_reward"]`` the step's learned
     reward (before any terminal valuation).
@@ -112,8 +115,10 @@ class LearnedReward(
     """
 
     def __init__(self, env: gym.Env[ObsType, ActType], reward: RewardModel | str | os.PathLike | dict, features: Any = None,
-                 *, terminal: str = "plain", gamma: float = 1.0, horizon: int | None = None):
+                 *, terminal: str = "plain", gamma: float = 1.0, horizon: int | None = None, scale: float = 1.0):
         reward = _as_model(reward)
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale!r}")
         if terminal not in TERMINAL_MODES:
             raise ValueError(f"terminal must be one of {TERMINAL_MODES}, got {terminal!r}")
         if terminal != "plain" and (horizon is None or horizon < 1 or not 0 < gamma <= 1):
@@ -124,7 +129,7 @@ class LearnedReward(
         # Record plain data, not live objects (RecordConstructorArgs deep-copies what it is given).
         gym.utils.RecordConstructorArgs.__init__(
             self, reward=reward.to_dict(), features=None if features is None or isinstance(features, dict) else features.config(),
-            terminal=terminal, gamma=gamma, horizon=horizon,
+            terminal=terminal, gamma=gamma, horizon=horizon, scale=scale,
         )
         gym.Wrapper.__init__(self, env)
         self.reward_model = reward
@@ -132,6 +137,7 @@ class LearnedReward(
             features = make_feature_map(features)
         self.features = _resolve_features(reward, features)
         self.terminal, self.gamma, self.horizon = terminal, float(gamma), horizon
+        self.scale = float(scale)
         self._last_obs: Any = None
         self._t = 0
 
@@ -167,7 +173,7 @@ class LearnedReward(
         self._last_obs = obs
         info["env_reward"] = float(env_reward)
         info["features"] = phi
-        return obs, r, terminated, truncated, info
+        return obs, r * self.scale, terminated, truncated, info
 
 
 def _batch_features(features: Any, obs: np.ndarray, acts: np.ndarray, next_obs: np.ndarray) -> np.ndarray:

@@ -1,0 +1,210 @@
+"""Crash valuation by tolerated risk, and DQfD-style replay-buffer prefill with relabelled demonstrations."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from irl_gym.agents import (TrainConfig, crash_reward_for_risk, demo_transitions, huber_reward_scale, prefill_replay_buffer,
+                            read_agent,
+                            train_agent)
+from irl_gym.features.highway import HighwayFeatures
+from irl_gym.rewards import LinearReward
+
+TINY = {"duration": 6, "vehicles_count": 6}
+
+
+def test_crash_reward_for_risk_rule():
+    steps = np.array([-1.0, 0.5, 2.0])  # lo -1, hi 2, spread 3
+    assert crash_reward_for_risk(-2.0, steps, 0.5) == pytest.approx(-1.0 - 3.0)
+    assert crash_reward_for_risk(-2.0, steps, 0.1) == pytest.approx(-1.0 - 3.0 * 9)
+    assert crash_reward_for_risk(-100.0, steps, 0.5) == -100.0  # never cheaper than the learner's own crash value
+    for bad in (0.0, 1.0, -0.2, 1.5):
+        with pytest.raises(ValueError, match="crash_risk"):
+            crash_reward_for_risk(-5.0, steps, bad)
+    with pytest.raises(ValueError):
+        crash_reward_for_risk(-5.0, [], 0.1)
+
+
+@pytest.mark.parametrize("q", [0.5, 0.2, 0.05])
+def test_crash_risk_makes_gambles_at_or_above_q_not_worth_it(q):
+    """Over any horizon and discount: safe driving at lo beats a gamble that earns hi but crashes with
+    probability q' (the crash and the steps after it worth c each) exactly when q' > q."""
+    lo, hi = -0.7, 1.9
+    c = crash_reward_for_risk(0.0, [lo, hi], q)
+    for gamma, n in ((0.8, 30), (0.99, 200)):
+        F = (1 - gamma ** n) / (1 - gamma)
+        safe = lo * F
+        gamble = lambda qq: (1 - qq) * hi * F + qq * c * F  # noqa: E731
+        assert gamble(q * 1.05) < safe < gamble(q * 0.95)
+        assert gamble(q) == pytest.approx(safe)
+
+
+@pytest.fixture(scope="module")
+def tiny_demos():
+    from irl_gym import demos
+    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.env import make_highway_env
+    from irl_gym.highway.experts import StyleExpert
+
+    env = make_highway_env(TINY)
+    eps = rollout_episodes(env, StyleExpert("tailgating", seed=0), [3, 4, 5], features=HighwayFeatures())
+    env.close()
+    return demos.Demonstrations(tuple(eps), env.observation_space, env.action_space)
+
+
+def _reward():
+    names = HighwayFeatures.names
+    w = np.zeros(len(names))
+    w[names.index("speed")] = 1.0
+    w[names.index("front_closeness")] = -2.0
+    r = LinearReward(w, names, HighwayFeatures().config())
+    r.crash_reward = -4.0
+    return r
+
+
+def test_demo_transitions_relabel_with_the_learned_reward(tiny_demos):
+    r = _reward()
+    tr = demo_transitions(tiny_demos, r, TINY, gamma=0.8, horizon=6, terminal="infeasible")
+    n = sum(len(ep) for ep in tiny_demos)
+    assert len(tr["rewards"]) == n and tr["obs"].shape == (n, 5, 5) and tr["next_obs"].shape == (n, 5, 5)
+    np.testing.assert_allclose(tr["obs"], np.concatenate([ep.observations[:-1] for ep in tiny_demos]), atol=1e-6)
+    np.testing.assert_allclose(tr["next_obs"], np.concatenate([ep.observations[1:] for ep in tiny_demos]), atol=1e-6)
+    np.testing.assert_array_equal(tr["actions"], np.concatenate([ep.actions for ep in tiny_demos]))
+    # the learned reward of the recorded features, step by step (the demos do not crash)
+    assert not any(ep.terminated for ep in tiny_demos)
+    np.testing.assert_allclose(tr["rewards"], np.concatenate([r(ep.features) for ep in tiny_demos]), rtol=1e-9)
+    ends = np.cumsum([len(ep) for ep in tiny_demos]) - 1
+    assert tr["dones"].sum() == len(tiny_demos) and tr["dones"][ends].all()
+    np.testing.assert_array_equal(tr["timeouts"], tr["dones"])  # time-limit ends: bootstrapped, not terminal
+    with pytest.raises(ValueError, match="env config"):
+        demo_transitions(tiny_demos, r, {"duration": 6, "vehicles_count": 12}, gamma=0.8, horizon=6, terminal="infeasible")
+
+
+def test_prefill_replay_buffer_holds_the_transitions(tiny_demos):
+    from stable_baselines3 import DQN
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from irl_gym.highway.env import make_highway_env
+
+    tr = demo_transitions(tiny_demos, _reward(), TINY, gamma=0.8, horizon=6, terminal="infeasible")
+    venv = DummyVecEnv([lambda: make_highway_env(TINY)] * 2)
+    model = DQN("MlpPolicy", venv, buffer_size=100, learning_starts=0, policy_kwargs=dict(net_arch=[8]), device="cpu")
+    n = prefill_replay_buffer(model, tr)
+    assert n == (len(tr["rewards"]) // 2) * 2
+    buf = model.replay_buffer
+    assert buf.size() == n // 2  # rows of n_envs transitions
+    np.testing.assert_allclose(buf.observations[: n // 2].reshape(n, 5, 5), tr["obs"][:n], atol=1e-6)
+    np.testing.assert_allclose(buf.rewards[: n // 2].ravel(), tr["rewards"][:n], rtol=1e-6)
+    np.testing.assert_array_equal(buf.actions[: n // 2].ravel(), tr["actions"][:n])
+    np.testing.assert_array_equal(buf.timeouts[: n // 2].ravel(), tr["timeouts"][:n])
+    venv.close()
+
+
+def test_train_with_demos_and_crash_risk(tmp_path, tiny_demos):
+    r = _reward()
+    path = r.save(tmp_path / "r.npz")
+    out = train_agent(path, tmp_path / "a", TrainConfig(steps=60, n_envs=1, env_config=TINY, eval_every=0, checkpoint_every=0,
+                                                        net_arch=(16,), demos=tiny_demos, crash_risk=0.1), progress=False)
+    meta = read_agent(out)
+    tr_rewards = demo_transitions(tiny_demos, r, TINY, gamma=0.8, horizon=6, terminal="plain")["rewards"]
+    assert meta["demo_transitions"] == len(tr_rewards) and meta["terminal"] == "infeasible"
+    lo, hi = tr_rewards.min(), tr_rewards.max()
+    assert meta["crash_reward"] == pytest.approx(min(-4.0, lo - 9 * (hi - lo)))
+    assert meta["crash_reward_learned"] == -4.0
+    with pytest.raises(ValueError, match="needs demos"):
+        train_agent(path, tmp_path / "b", TrainConfig(steps=10, env_config=TINY, crash_risk=0.1), progress=False)
+    with pytest.raises(ValueError, match="dqn"):
+        train_agent(path, tmp_path / "c", TrainConfig(algo="ppo", steps=10, env_config=TINY, demos=tiny_demos), progress=False)
+
+
+def _expected_huber_minimiser(targets, probs):
+    """argmin_Q E[huber(Q - target)] (delta 1), by a fine grid search."""
+    import torch
+
+    t = torch.tensor(targets, dtype=torch.float64)
+    p = torch.tensor(probs, dtype=torch.float64)
+    lo, hi = float(t.min()), float(t.max())
+    grid = torch.linspace(lo, hi, 200_001, dtype=torch.float64)
+    loss = (torch.nn.functional.smooth_l1_loss(grid[:, None].expand(-1, len(t)), t.expand(len(grid), -1), reduction="none") * p).sum(1)
+    return float(grid[loss.argmin()])
+
+
+def test_huber_scale_makes_dqns_fixed_point_the_expected_value():
+    """With the crash a rare, large TD target, SB3 DQN's Huber loss fits (nearly) the median, not the mean:
+    the crash risk lowers Q by < 1 whatever it costs. Scaled by huber_reward_scale, the fit is the mean."""
+    r = _reward()
+    r.crash_reward = -7.7
+    gamma = 0.8
+    kappa = huber_reward_scale(r, "infeasible", gamma)
+    assert kappa == pytest.approx(1.0 * (1 - gamma) / (2 * 7.7))
+    drive_on, crash = 0.9 / (1 - gamma), -7.7 / (1 - gamma)  # values of driving on and of crashing now
+    for p in (0.05, 0.2, 0.4):
+        mean = (1 - p) * drive_on + p * crash
+        raw = _expected_huber_minimiser([drive_on, crash], [1 - p, p])
+        assert raw == pytest.approx(drive_on - p / (1 - p), abs=1e-3)  # the crash's size does not matter
+        assert abs(raw - mean) > 1.0
+        scaled = _expected_huber_minimiser([kappa * drive_on, kappa * crash], [1 - p, p]) / kappa
+        assert scaled == pytest.approx(mean, abs=1e-2)
+    # step rewards larger than the crash value bound the scale instead
+    assert huber_reward_scale(r, "infeasible", gamma, step_rewards=[-20.0, 3.0]) == pytest.approx(0.2 / 40)
+    with pytest.raises(ValueError, match="huber"):
+        huber_reward_scale(_reward_no_crash(), "absorbing", gamma)
+
+
+def _reward_no_crash():
+    r = _reward()
+    r.crash_reward = None
+    return r
+
+
+def test_learned_reward_scale_multiplies_the_agents_reward_and_crash_value():
+    from irl_gym.highway.env import make_highway_env
+    from wrappers import LearnedReward
+
+    r = _reward()
+    out = {}
+    for scale in (1.0, 0.25):
+        env = LearnedReward(make_highway_env(TINY), r, terminal="infeasible", gamma=0.8, horizon=6, scale=scale)
+        env.reset(seed=7)
+        rows = []
+        for _ in range(6):
+            _, rew, te, tr, info = env.step(3)  # FASTER: runs into traffic in some seeds
+            rows.append((rew, info["learned_reward"], te))
+            if te or tr:
+                break
+        out[scale] = rows
+    for (r1, l1, te1), (r2, l2, te2) in zip(out[1.0], out[0.25]):
+        assert r2 == pytest.approx(0.25 * r1) and l2 == pytest.approx(l1) and te1 == te2
+    with pytest.raises(ValueError, match="scale"):
+        LearnedReward(make_highway_env(TINY), r, scale=0.0)
+
+
+def test_train_with_huber_reward_scale(tmp_path):
+    path = _reward().save(tmp_path / "r.npz")
+    out = train_agent(path, tmp_path / "a", TrainConfig(steps=40, n_envs=1, env_config=TINY, eval_every=0, checkpoint_every=0,
+                                                        net_arch=(16,), reward_scale="huber"), progress=False)
+    assert read_agent(out)["reward_scale"] == pytest.approx(huber_reward_scale(_reward(), "infeasible", 0.8))
+    with pytest.raises(ValueError, match="DQN"):
+        train_agent(path, tmp_path / "b", TrainConfig(algo="ppo", steps=10, env_config=TINY, reward_scale="huber"), progress=False)
+    with pytest.raises(ValueError, match="positive"):
+        train_agent(path, tmp_path / "c", TrainConfig(steps=10, env_config=TINY, reward_scale=-1.0), progress=False)
+
+
+def test_cli_train_reward_scale(tmp_path):
+    from typer.testing import CliRunner
+
+    from irl_gym.cli import app
+
+    import json
+
+    path = _reward().save(tmp_path / "r.npz")
+    runner = CliRunner()
+    args = ["train", str(path), "--steps", "30", "--env-config", json.dumps(TINY), "--eval-every", "0"]
+    res = runner.invoke(app, args + ["--out", str(tmp_path / "a"), "--reward-scale", "huber"])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "a")["reward_scale"] == pytest.approx(huber_reward_scale(_reward(), "infeasible", 0.8))
+    res = runner.invoke(app, args + ["--out", str(tmp_path / "b"), "--reward-scale", "0.5"])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "b")["reward_scale"] == 0.5
+    res = runner.invoke(app, args + ["--out", str(tmp_path / "c"), "--reward-scale", "big"])
+    assert res.exit_code != 0
