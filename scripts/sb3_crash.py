@@ -8,8 +8,13 @@ demos-STYLE/); ``"demos": "own"`` stands for the style's demos. Agents go to run
 one JSON row per run is appended to runs/sb3_crash/results.jsonl (expert metrics cached in experts.json).
 Example: python scripts/sb3_crash.py tailgating maxent huber 6000 '{"reward_scale": "huber"}'
 """
+import json
 import os
-import json, pathlib, sys, time
+import pathlib
+import sys
+import time
+from types import SimpleNamespace
+
 from irl_gym.agents import TrainConfig, train_agent, evaluate_agent
 from irl_gym.comparison import nearest_expert
 from irl_gym.pipeline import STYLES, _key_metric_error
@@ -33,10 +38,9 @@ def main():
     train_s = time.perf_counter() - t0
     m = evaluate_agent(out, episodes=20, seed=100)["metrics"]
     near, dist = nearest_expert(m.mean, experts)
-    class E: mean = experts[style]
     row = dict(style=style, algo=algo, fix=label, steps=steps, extra=extra, nearest=near, correct=near == style,
                distances={k: round(v, 3) for k, v in dist.items()},
-               key_err={k: round(v, 3) for k, v in _key_metric_error(style, m, E).items()},
+               key_err={k: round(v, 3) for k, v in _key_metric_error(style, m, SimpleNamespace(mean=experts[style])).items()},
                collision_rate=m.mean["collision_rate"], speed_kph=round(m.mean["speed_kph"], 1),
                time_behind=round(m.mean["time_behind"], 3), lc_per_min=round(m.mean["lane_changes_per_min"], 2),
                clearance=round(m.mean["mean_clearance_m"], 2), train_s=round(train_s), cmd=" ".join(sys.argv))
