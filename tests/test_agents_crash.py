@@ -4,9 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.agents import (TrainConfig, crash_reward_for_risk, demo_transitions, huber_reward_scale, prefill_replay_buffer,
-                            read_agent,
-                            train_agent)
+from irl_gym.agents import (TrainConfig, crash_reward_for_risk, demo_transitions, huber_reward_scale,
+                            prefill_replay_buffer, read_agent, train_agent)
 from irl_gym.features.highway import HighwayFeatures
 from irl_gym.rewards import LinearReward
 
