@@ -49,23 +49,24 @@ def test_polynomial_exp_and_log():
 def test_layout_holds_every_entry():
     mdp = random_mdp(50, 3, 4, 5, np.random.default_rng(0))
     lay = _fast.build_layout(mdp.transitions, 3, panel=8, tpanel=12)
-    assert lay.n_panels == 7 and lay.panel_entry[-1] == mdp.nnz
-    panel = np.repeat(np.arange(lay.n_panels), np.diff(lay.panel_entry))
-    a, i = np.divmod(lay.row.astype(np.int64), 8)
+    back, fwd = lay.back, lay.fwd
+    assert lay.n_panels == 7 and back.panel_entry[-1] == mdp.nnz
+    panel = np.repeat(np.arange(lay.n_panels), np.diff(back.panel_entry))
+    a, i = np.divmod(back.local.astype(np.int64), 8)
     rebuilt = np.zeros((3 * 50, 50))
-    np.add.at(rebuilt, (a * 50 + panel * 8 + i, lay.succ), lay.prob)
+    np.add.at(rebuilt, (a * 50 + panel * 8 + i, back.key), back.prob)
     assert np.abs(rebuilt - mdp.transitions.toarray()).max() < 1e-7
     for b in range(lay.n_panels):  # ascending successors within each panel
-        assert np.all(np.diff(lay.succ[lay.panel_entry[b]: lay.panel_entry[b + 1]]) >= 0)
+        assert np.all(np.diff(back.key[back.panel_entry[b]: back.panel_entry[b + 1]]) >= 0)
     # the transposed (forward) copy: 5 panels of 12 successors, ascending source state-action within each
-    assert lay.tpanel_entry.shape == (6,) and lay.tpanel_entry[-1] == mdp.nnz
-    tpanel = np.repeat(np.arange(5), np.diff(lay.tpanel_entry))
-    a, s = np.divmod(lay.tsrc.astype(np.int64), 50)
+    assert fwd.panel_entry.shape == (6,) and fwd.panel_entry[-1] == mdp.nnz
+    tpanel = np.repeat(np.arange(5), np.diff(fwd.panel_entry))
+    a, s = np.divmod(fwd.key, 50)
     rebuilt = np.zeros((3 * 50, 50))
-    np.add.at(rebuilt, (a * 50 + s, tpanel * 12 + lay.tdst), lay.tprob)
+    np.add.at(rebuilt, (a * 50 + s, tpanel * 12 + fwd.local), fwd.prob)
     assert np.abs(rebuilt - mdp.transitions.toarray()).max() < 1e-7
     for b in range(5):
-        assert np.all(np.diff(lay.tsrc[lay.tpanel_entry[b]: lay.tpanel_entry[b + 1]]) >= 0)
+        assert np.all(np.diff(fwd.key[fwd.panel_entry[b]: fwd.panel_entry[b + 1]]) >= 0)
 
 
 @pytest.mark.parametrize("panel", [None, 7])
@@ -170,12 +171,11 @@ def test_packed_layout_blocks_share_the_high_bits():
     S = 3 * 2**_fast.LOW_BITS + 17  # several blocks per panel
     mdp = random_mdp(S, 2, 3, 2, rng)
     lay = _fast.build_layout(mdp.transitions, 2)
-    assert lay.code.dtype == np.uint32 and lay.prob.dtype == np.float32
     assert lay.nbytes < 8.2 * mdp.nnz * 2  # 8 bytes per entry and copy, plus the block tables
-    for entry, base, key in ((lay.block_entry, lay.block_base, lay.succ), (lay.tblock_entry, lay.tblock_base, lay.tsrc)):
-        blk = np.repeat(np.arange(base.shape[0]), np.diff(entry))
-        assert np.all(key >> _fast.LOW_BITS == base[blk].astype(np.int64) >> _fast.LOW_BITS)
-    # (near-)equal panels whose count is a multiple of the thread count: the last one is short by < n_panels states
-    for panel, n in ((lay.panel, lay.n_panels), (lay.tpanel, lay.tpanel_block.shape[0] - 1)):
-        assert n * panel >= S > n * panel - n
-        assert n % _fast.numba.config.NUMBA_NUM_THREADS == 0
+    for copy in (lay.back, lay.fwd):
+        assert copy.code.dtype == np.uint32 and copy.prob.dtype == np.float32
+        blk = np.repeat(np.arange(copy.block_base.shape[0]), np.diff(copy.block_entry))
+        assert np.all(copy.key >> _fast.LOW_BITS == copy.block_base[blk].astype(np.int64) >> _fast.LOW_BITS)
+        # (near-)equal panels whose count is a multiple of the thread count: the last one is short by < n_panels
+        assert copy.n_panels * copy.panel >= S > copy.n_panels * copy.panel - copy.n_panels
+        assert copy.n_panels % _fast.numba.config.NUMBA_NUM_THREADS == 0

@@ -79,41 +79,33 @@ def panel_size(n_actions: int) -> int:
 
 
 @dataclass(frozen=True, eq=False)
-class Layout:
-    """Panel-blocked, packed copy of an MDP's transitions (see the module docstring).
+class PackedCopy:
+    """One panel-blocked, packed copy of the transitions (the backward or the forward one of a :class:`Layout`).
 
     Each entry is 8 bytes: a float32 probability and a ``uint32`` code ``(local << LOW_BITS) | (key & mask)``,
     where ``key`` is the gathered index (successor backward, source state-action ``a * S + s`` forward) and
-    ``local`` the accumulator row. Within a panel the entries are sorted by ``key``, and runs of entries with the
-    same ``key >> LOW_BITS`` form *blocks*, whose base ``key`` is stored once.
+    ``local`` the entry's accumulator row in its panel. Within a panel the entries are sorted by ``key``, and runs
+    of entries with the same ``key >> LOW_BITS`` form *blocks*, whose base ``key`` is stored once.
 
     Attributes:
-        panel: ``P``, states per backward panel; panel ``b`` holds source states ``[b P, min((b+1) P, S))``.
-        panel_block: ``(n_panels + 1,)`` int64 offsets of each panel's blocks; ``block_entry``
-            ``(n_blocks + 1,)`` int64 entry offsets of the blocks; ``block_base`` ``(n_blocks,)`` uint32 successor
-            base of each block.
-        code: ``(nnz,)`` uint32, local row ``a * P + (s - b P)`` and the successor's low bits; ``prob`` float32.
-        tpanel, tpanel_block, tblock_entry, tblock_base, tcode, tprob: the transposed copy for the forward pass:
-            panels of ``tpanel`` *successor* states; within one, entries sorted by source state-action, the code
-            holding the successor's offset in its panel and the source's low bits.
+        panel: states per panel; panel ``b`` holds states ``[b panel, min((b+1) panel, S))`` (source states
+            backward, successor states forward).
+        panel_block: ``(n_panels + 1,)`` int64 offsets of each panel's blocks; ``block_entry`` ``(n_blocks + 1,)``
+            int64 entry offsets of the blocks; ``block_base`` ``(n_blocks,)`` uint32 base key of each block.
+        code: ``(nnz,)`` uint32 codes; ``prob``: ``(nnz,)`` float32 probabilities.
     """
 
-    n_states: int
-    n_actions: int
     panel: int
     panel_block: np.ndarray
     block_entry: np.ndarray
     block_base: np.ndarray
     code: np.ndarray
     prob: np.ndarray
-    tpanel: int
-    tpanel_block: np.ndarray
-    tblock_entry: np.ndarray
-    tblock_base: np.ndarray
-    tcode: np.ndarray
-    tprob: np.ndarray
-    scratch: dict = field(default_factory=dict, repr=False)
-    """Reusable buffers (see :func:`workspace`)."""
+
+    @property
+    def arrays(self) -> tuple:
+        """The kernels' arguments: ``(panel, panel_block, block_entry, block_base, code, prob)``."""
+        return self.panel, self.panel_block, self.block_entry, self.block_base, self.code, self.prob
 
     @property
     def n_panels(self) -> int:
@@ -121,48 +113,59 @@ class Layout:
 
     @property
     def nbytes(self) -> int:
-        return sum(x.nbytes for x in (self.panel_block, self.block_entry, self.block_base, self.code, self.prob,
-                                      self.tpanel_block, self.tblock_entry, self.tblock_base, self.tcode, self.tprob))
+        return sum(x.nbytes for x in self.arrays[1:])
 
     # decoded views (for inspection and the tests; the kernels read the packed arrays)
     @property
     def panel_entry(self) -> np.ndarray:
-        """``(n_panels + 1,)`` entry offsets of the backward panels."""
+        """``(n_panels + 1,)`` entry offsets of the panels."""
         return self.block_entry[self.panel_block]
 
     @property
-    def succ(self) -> np.ndarray:
-        """``(nnz,)`` successor of each backward entry (ascending within a panel)."""
-        return _decode_key(self.block_entry, self.block_base, self.code)
+    def key(self) -> np.ndarray:
+        """``(nnz,)`` int64 gathered index of each entry (ascending within a panel)."""
+        base = np.repeat(self.block_base.astype(np.int64), np.diff(self.block_entry))
+        return base + (self.code & np.uint32(_LOW_MASK)).astype(np.int64)
 
     @property
-    def row(self) -> np.ndarray:
-        """``(nnz,)`` local row ``a * P + (s - b P)`` of each backward entry."""
+    def local(self) -> np.ndarray:
+        """``(nnz,)`` accumulator row of each entry in its panel."""
         return self.code >> np.uint32(LOW_BITS)
 
-    @property
-    def tpanel_entry(self) -> np.ndarray:
-        return self.tblock_entry[self.tpanel_block]
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """The two packed copies of an MDP's transitions (see the module docstring).
+
+    Attributes:
+        back: the backward copy: panels of source states, all their actions; ``key`` the successor, ``local``
+            the row ``a * P + (s - b P)``.
+        fwd: the forward (transposed) copy: panels of successor states; ``key`` the source state-action
+            ``a * S + s``, ``local`` the successor's offset in its panel.
+    """
+
+    n_states: int
+    n_actions: int
+    back: PackedCopy
+    fwd: PackedCopy
+    scratch: dict = field(default_factory=dict, repr=False)
+    """Reusable buffers (see :func:`workspace`)."""
 
     @property
-    def tsrc(self) -> np.ndarray:
-        """``(nnz,)`` source state-action ``a * S + s`` of each forward entry (ascending within a panel)."""
-        return _decode_key(self.tblock_entry, self.tblock_base, self.tcode)
+    def n_panels(self) -> int:
+        return self.back.n_panels
 
     @property
-    def tdst(self) -> np.ndarray:
-        """``(nnz,)`` successor offset in its forward panel."""
-        return self.tcode >> np.uint32(LOW_BITS)
+    def nbytes(self) -> int:
+        return self.back.nbytes + self.fwd.nbytes
 
 
-def _decode_key(block_entry, block_base, code) -> np.ndarray:
-    base = np.repeat(block_base.astype(np.int64), np.diff(block_entry))
-    return base + (code & np.uint32(_LOW_MASK)).astype(np.int64)
-
-
-def _pack(panel_of: np.ndarray, key: np.ndarray, local: np.ndarray, prob: np.ndarray, n_panels: int):
-    """Sort entries by ``(panel, key)`` (stable) and pack them: ``(panel_block, block_entry, block_base, code,
-    prob32)`` (see :class:`Layout`)."""
+def _pack(panel: int, n_states: int, state: np.ndarray, lead, key: np.ndarray, prob: np.ndarray) -> PackedCopy:
+    """Pack entries into panels of ``panel`` states by their ``state``, sorted by ``(panel, key)`` (stable), with
+    the accumulator row ``lead * panel + state % panel`` (:class:`PackedCopy`)."""
+    panel_of = state // panel
+    local = lead * panel + (state - panel_of * panel)
+    n_panels = -(-n_states // panel)
     n_keys = int(key.max()) + 1 if key.size else 1
     order = np.argsort(panel_of * n_keys + key, kind="stable")
     key, panel_of = key[order], panel_of[order]
@@ -175,7 +178,7 @@ def _pack(panel_of: np.ndarray, key: np.ndarray, local: np.ndarray, prob: np.nda
     block_entry = np.concatenate([starts, [key.shape[0]]]).astype(np.int64)
     block_base = (hi[starts] << LOW_BITS).astype(np.uint32)
     panel_block = np.searchsorted(panel_of[starts], np.arange(n_panels + 1)).astype(np.int64)
-    return panel_block, block_entry, block_base, code, prob32
+    return PackedCopy(int(panel), panel_block, block_entry, block_base, code, prob32)
 
 
 TPANEL = LOCAL_MAX
@@ -215,14 +218,9 @@ def build_layout(transitions, n_actions: int, panel: int | None = None, tpanel: 
     a, s = np.divmod(r, S)
     del r
     col = T.indices.astype(np.int64)
-    # backward copy: panels of P source states, entries by successor
-    panel_of = s // P
-    back = _pack(panel_of, col, a * P + (s - panel_of * P), T.data, -(-S // P))
-    del panel_of
-    # forward copy: panels of P2 successor states, entries by source state-action a*S + s
-    tp = col // P2
-    fwd = _pack(tp, a * S + s, col - tp * P2, T.data, -(-S // P2))
-    return Layout(S, A, P, *back, P2, *fwd)
+    back = _pack(P, S, s, a, col, T.data)  # panels of P source states (all actions), entries by successor
+    fwd = _pack(P2, S, col, 0, a * S + s, T.data)  # panels of P2 successors, entries by source a*S + s
+    return Layout(S, A, back, fwd)
 
 
 _LAYOUTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -472,12 +470,8 @@ PARALLEL_MIN_NNZ = 2**20
 
 
 # ------------------------------------------------------------------------------------------- drivers
-def _args(lay: Layout) -> tuple:
-    return lay.panel, lay.panel_block, lay.block_entry, lay.block_base, lay.code, lay.prob
-
-
 def _parallel(lay: Layout, parallel: bool | None) -> bool:
-    return lay.code.shape[0] >= PARALLEL_MIN_NNZ if parallel is None else bool(parallel)
+    return lay.back.code.shape[0] >= PARALLEL_MIN_NNZ if parallel is None else bool(parallel)
 
 
 def backward(
@@ -510,7 +504,7 @@ def backward(
     c_next, c_out = 0.0, float(R.mean())
     step = _KERNELS[_parallel(lay, parallel)][0]
     for t in range(horizon - 1, -1, -1):
-        step(*_args(lay), R, rstride, w_next, c_next, float(g), pol[t], v, w, c_out, vsum)
+        step(*lay.back.arrays, R, rstride, w_next, c_next, float(g), pol[t], v, w, c_out, vsum)
         c_next, c_out = c_out, float(vsum.sum()) / S
         w_next, w = w, (np.empty(S, dtype=np.float32) if w_next.shape[0] == 0 else w_next)
     return pol, v
@@ -532,11 +526,10 @@ def forward(
     A, S = lay.n_actions, lay.n_states
     H = pol.shape[0]
     _, mix, push = _KERNELS[_parallel(lay, parallel)]
-    tp = (lay.tpanel, lay.tpanel_block, lay.tblock_entry, lay.tblock_base, lay.tcode, lay.tprob)
     x, x_next = np.empty(S * A, dtype=np.float32), np.empty(S * A, dtype=np.float32)
     counts = np.zeros((A if per_action else 1, S))
     mix(np.ascontiguousarray(pol[0]), np.asarray(start, dtype=np.float64), x, counts)
     for t in range(H - 1):
-        push(*tp, x, np.ascontiguousarray(pol[t + 1]), x_next, counts)
+        push(*lay.fwd.arrays, x, np.ascontiguousarray(pol[t + 1]), x_next, counts)
         x, x_next = x_next, x
     return counts
