@@ -158,6 +158,9 @@ class TrainConfig:
             transitions included; it leaves the optimal policy unchanged), ``"huber"`` (DQN only: the factor of
             :func:`huber_reward_scale`, which keeps every return inside the quadratic zone of DQN's Huber TD
             loss so that a crash risk moves the Q-value by its expected cost) or ``None`` (default: 1).
+        hyperparameters: overrides of the SB3 algorithm's keyword arguments (``DQN_DEFAULTS`` / ``PPO_DEFAULTS``),
+            e.g. ``{"gamma": 0.95}``; the discount also sets the terminal valuation and ``reward_scale="huber"``.
+            Unknown names are refused. ``None`` (default): the defaults.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -180,6 +183,7 @@ class TrainConfig:
     demo_prefill: bool = True
     reward_scale: float | str | None = None
     torch_threads: int | None = 1
+    hyperparameters: dict | None = None
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -206,7 +210,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     terminal = resolve_terminal(cfg.terminal, reward)
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    hyper = dict(DQN_DEFAULTS if cfg.algo == "dqn" else PPO_DEFAULTS)
+    hyper = sb3_hyperparameters(cfg.algo, cfg.hyperparameters)
     H = horizon_of(cfg.env_config)
     trans, crash_info = None, {}
     if cfg.crash_risk is not None and cfg.demos is None:
@@ -269,6 +273,33 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
+
+
+def sb3_hyperparameters(algo: str, overrides: dict | None = None) -> dict[str, Any]:
+    """The SB3 keyword arguments of ``algo``: its defaults with ``overrides`` on top.
+
+    Raises:
+        ValueError: ``overrides`` is not a dict, or names an argument the SB3 class does not take.
+    """
+    import inspect
+
+    from stable_baselines3 import DQN, PPO
+
+    hyper = dict(DQN_DEFAULTS if algo == "dqn" else PPO_DEFAULTS)
+    if overrides is None:
+        return hyper
+    if not isinstance(overrides, dict):
+        raise ValueError(f"hyperparameters must be a dict of SB3 {algo.upper()} arguments, got {type(overrides).__name__}")
+    cls = DQN if algo == "dqn" else PPO
+    allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env", "policy_kwargs", "seed", "verbose",
+                                                                   "tensorboard_log", "device", "_init_setup_model"}
+    bad = sorted(set(overrides) - allowed)
+    if bad:
+        raise ValueError(f"hyperparameters: {bad} are not arguments of SB3 {cls.__name__} (expected some of {sorted(allowed)})")
+    gamma = overrides.get("gamma", hyper["gamma"])
+    if not (isinstance(gamma, (int, float)) and 0 < gamma < 1):
+        raise ValueError(f"hyperparameters: gamma must be in (0, 1), got {gamma!r}")
+    return hyper | dict(overrides)
 
 
 def huber_reward_scale(reward, terminal: str, gamma: float, step_rewards=None, delta: float = 1.0) -> float:

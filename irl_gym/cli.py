@@ -225,6 +225,7 @@ def train(
     demos: Optional[str] = typer.Option(None, help="DQN only: prefill the replay buffer with these demonstrations (Minari dataset), replayed in the training env and relabelled by the learned reward (DQfD-style; needs the demos' env config)."),
     reward_scale: Optional[str] = typer.Option(None, help="Factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.agents.huber_reward_scale). Default: 1."),
     crash_risk: Optional[float] = typer.Option(None, help="With --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), capped at the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
+    hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""
     from irl_gym.agents import TrainConfig, train_agent
@@ -236,7 +237,8 @@ def train(
             cfg = json.loads(report.read_text()).get("env_config")
     path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
                                                      terminal=terminal, eval_every=eval_every, demos=demos,
-                                                     crash_risk=crash_risk, reward_scale=_reward_scale_option(reward_scale)),
+                                                     crash_risk=crash_risk, reward_scale=_reward_scale_option(reward_scale),
+                                                     hyperparameters=parse_json_option(hyperparameters, "--hyperparameters")),
                            progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 
@@ -314,10 +316,15 @@ def run(
     style: StyleOrAll = typer.Option(StyleOrAll.tailgating, help="Style(s) to learn."),
     algo: AlgoOrAll = typer.Option(AlgoOrAll.maxent, help="IRL algorithm(s)."),
     quick: bool = typer.Option(False, "--quick", help="Tiny sizes (≈2 min): a smoke run of the whole pipeline."),
-    full: bool = typer.Option(False, "--full", help="Flagship sizes (20 demos, 32 candidates, 2e4 SB3 steps, 20 eval episodes)."),
+    full: bool = typer.Option(False, "--full", help="Flagship sizes (20 demos per style, 16 candidates per demo, 3 rounds, 20 held-out episodes; SB3 steps as the default run unless --rl-steps)."),
     out: pathlib.Path = typer.Option(pathlib.Path("runs/report"), help="Report folder (report.md, results.json, PNGs, GIFs; work/ holds datasets, rewards, agents)."),
     workers: int = typer.Option(2, min=1, help="Worker processes."),
     rl_steps: Optional[int] = typer.Option(None, min=1, help="Override the SB3 steps per agent."),
+    rl_algo: Optional[RLAlgo] = typer.Option(None, help="Override the SB3 algorithm (default dqn)."),
+    reward_scale: Optional[str] = typer.Option(None, help="Override the SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help)."),
+    rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
+    rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
+    planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
@@ -327,9 +334,17 @@ def run(
         raise typer.BadParameter("choose one of --quick and --full")
     styles = STYLES if style == StyleOrAll.all else (style.value,)
     algos = ("maxent", "mmp") if algo == AlgoOrAll.all else (algo.value,)
-    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed)
+    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner)
     if rl_steps is not None:
         kw["rl_steps"] = rl_steps
+    if rl_algo is not None:
+        kw["rl_algo"] = rl_algo.value
+    if reward_scale is not None:
+        kw["rl_reward_scale"] = _reward_scale_option(reward_scale)
+    if rl_hyperparameters is not None:
+        kw["rl_hyperparameters"] = parse_json_option(rl_hyperparameters, "--rl-hyperparameters")
+    if rl_demos is not None:
+        kw["rl_demos"] = rl_demos
     cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig(**kw)
     results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))
     t = Table(title="held-out seeds, default traffic: nearest expert")

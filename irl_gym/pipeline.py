@@ -47,6 +47,9 @@ class RunConfig:
     rl_algo: str = "dqn"
     rl_steps: int = 6_000
     rl_eval_every: int | None = None  # default: rl_steps // 4
+    rl_reward_scale: float | str | None = None  # TrainConfig.reward_scale ("huber": DQN's Huber TD loss sees the crash)
+    rl_hyperparameters: dict | None = None  # TrainConfig.hyperparameters (SB3 arguments over highway-env's reference)
+    rl_demos: bool = False  # prefill the DQN replay buffer with the style's demos (TrainConfig.demos)
     n_envs: int = 2
     eval_episodes: int = 10
     shift_episodes: int = 5
@@ -142,7 +145,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
                 train_agent(rpath, adir, TrainConfig(
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
-                    eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0), progress=progress)
+                    eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0,
+                    reward_scale=cfg.rl_reward_scale, hyperparameters=cfg.rl_hyperparameters,
+                    demos=d if cfg.rl_demos else None), progress=progress)
             agents[style][f"irl-{algo}"] = adir
             tick("train", t0)
         t0 = time.perf_counter()

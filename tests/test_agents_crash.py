@@ -207,3 +207,42 @@ def test_cli_train_reward_scale(tmp_path):
     assert read_agent(tmp_path / "b")["reward_scale"] == 0.5
     res = runner.invoke(app, args + ["--out", str(tmp_path / "c"), "--reward-scale", "big"])
     assert res.exit_code != 0
+
+
+def test_hyperparameters_override_the_sb3_defaults(tmp_path):
+    from irl_gym.agents import DQN_DEFAULTS, sb3_hyperparameters
+
+    assert sb3_hyperparameters("dqn") == DQN_DEFAULTS
+    h = sb3_hyperparameters("dqn", {"gamma": 0.95, "exploration_fraction": 0.3})
+    assert h["gamma"] == 0.95 and h["exploration_fraction"] == 0.3 and h["batch_size"] == DQN_DEFAULTS["batch_size"]
+    with pytest.raises(ValueError, match="'gama'"):
+        sb3_hyperparameters("dqn", {"gama": 0.9})
+    with pytest.raises(ValueError, match="gamma"):
+        sb3_hyperparameters("ppo", {"gamma": 1.5})
+    path = _reward().save(tmp_path / "r.npz")
+    out = train_agent(path, tmp_path / "a", TrainConfig(steps=40, n_envs=1, env_config=TINY, eval_every=0, checkpoint_every=0,
+                                                        net_arch=(16,), reward_scale="huber", hyperparameters={"gamma": 0.95}),
+                      progress=False)
+    meta = read_agent(out)
+    assert meta["hyperparameters"]["gamma"] == 0.95
+    # the discount reaches the Huber scale too: kappa = (1 - gamma) / (2 m)
+    assert meta["reward_scale"] == pytest.approx(huber_reward_scale(_reward(), "infeasible", 0.95))
+    from stable_baselines3 import DQN
+
+    assert DQN.load(out / "model.zip", device="cpu").gamma == 0.95
+
+
+def test_cli_train_hyperparameters(tmp_path):
+    from typer.testing import CliRunner
+
+    from irl_gym.cli import app
+
+    import json
+
+    path = _reward().save(tmp_path / "r.npz")
+    args = ["train", str(path), "--steps", "30", "--env-config", json.dumps(TINY), "--eval-every", "0"]
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "a"), "--hyperparameters", '{"gamma": 0.9}'])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "a")["hyperparameters"]["gamma"] == 0.9
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b"), "--hyperparameters", "[0.9]"])
+    assert res.exit_code != 0

@@ -10,8 +10,12 @@ from irl_gym.cli import app
 def test_run_quick_writes_report(tmp_path, monkeypatch):
     monkeypatch.setenv("IRL_GYM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "report"
-    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1"])
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
+                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos"])
     assert res.exit_code == 0, res.output
+    agent = json.loads((out / "work" / "agent-tailgating-maxent" / "agent.json").read_text())
+    assert agent["hyperparameters"]["gamma"] == 0.9 and agent["demo_transitions"] > 0
+    assert 0 < agent["reward_scale"] < 0.1  # the Huber factor (1 - gamma) / (2 m)
     for name in ("report.md", "results.json", "weights.png", "style_metrics.png", "training_curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
