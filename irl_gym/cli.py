@@ -316,7 +316,7 @@ def run(
     style: StyleOrAll = typer.Option(StyleOrAll.tailgating, help="Style(s) to learn."),
     algo: AlgoOrAll = typer.Option(AlgoOrAll.maxent, help="IRL algorithm(s)."),
     quick: bool = typer.Option(False, "--quick", help="Tiny sizes (≈2 min): a smoke run of the whole pipeline."),
-    full: bool = typer.Option(False, "--full", help="Flagship sizes (20 demos per style, 16 candidates per demo, 3 rounds, 20 held-out episodes; SB3 steps as the default run unless --rl-steps)."),
+    full: bool = typer.Option(False, "--full", help="Flagship sizes (20 demos per style, 16 candidates per demo, 3 rounds, 20 held-out episodes; DQN 5e4 steps with --reward-scale huber)."),
     out: pathlib.Path = typer.Option(pathlib.Path("runs/report"), help="Report folder (report.md, results.json, PNGs, GIFs; work/ holds datasets, rewards, agents)."),
     workers: int = typer.Option(2, min=1, help="Worker processes."),
     rl_steps: Optional[int] = typer.Option(None, min=1, help="Override the SB3 steps per agent."),

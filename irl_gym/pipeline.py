@@ -69,7 +69,7 @@ class RunConfig:
     @classmethod
     def full(cls, **kw) -> "RunConfig":
         return cls(**({"styles": STYLES, "algos": ("maxent", "mmp"), "demos": 20, "candidates": 16, "rounds": 3,
-                       "plan_demos": 10, "rl_steps": 6_000, "eval_episodes": 20, "shift_episodes": 8,
+                       "plan_demos": 10, "rl_steps": 50_000, "rl_reward_scale": "huber", "eval_episodes": 20, "shift_episodes": 8,
                        "planner_episodes": 10, "planner_shift_episodes": 5} | kw))
 
 

@@ -23,6 +23,18 @@ def nearest_table(table: dict[str, dict]) -> str:
     return "\n".join(rows)
 
 
+def _rl_options(cfg: dict) -> str:
+    """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""``."""
+    opts = []
+    if cfg.get("rl_reward_scale") is not None:
+        opts.append(f"reward scale {cfg['rl_reward_scale']}")
+    if cfg.get("rl_hyperparameters"):
+        opts.append(", ".join(f"{k} {v}" for k, v in cfg["rl_hyperparameters"].items()))
+    if cfg.get("rl_demos"):
+        opts.append("demos in the replay buffer")
+    return f" ({'; '.join(opts)})" if opts else ""
+
+
 def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents: dict) -> pathlib.Path:
     from irl_gym.evaluation import metrics_to_markdown
 
@@ -31,7 +43,7 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         "# irl-gym run report", "",
         f"Styles {', '.join(cfg['styles'])}; IRL {', '.join(cfg['algos'])}; {cfg['demos']} demos per style, "
         f"{cfg['candidates']} candidates per demo, {cfg['rounds']} constraint-generation rounds; "
-        f"SB3 {cfg['rl_algo']} for {cfg['rl_steps']} steps; held-out seeds from {cfg['eval_seed']} "
+        f"SB3 {cfg['rl_algo']} for {cfg['rl_steps']} steps{_rl_options(cfg)}; held-out seeds from {cfg['eval_seed']} "
         f"({cfg['eval_episodes']} episodes, {cfg['shift_episodes']} in shifted traffic; the planner agents "
         f"{cfg.get('planner_episodes') or cfg['eval_episodes']} and {cfg.get('planner_shift_episodes') or cfg['shift_episodes']}). "
         f"Wall time {results['timings_s']['total']:.0f} s "

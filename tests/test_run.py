@@ -29,4 +29,5 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent.gif", "tailgating-planner-maxent.gif"]
     report = (out / "report.md").read_text()
     assert "nearest expert" in report and "tailgating/irl-maxent" in report
+    assert "(reward scale huber; gamma 0.9; demos in the replay buffer)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
