@@ -321,7 +321,7 @@ def run(
     workers: int = typer.Option(2, min=1, help="Worker processes."),
     rl_steps: Optional[int] = typer.Option(None, min=1, help="Override the SB3 steps per agent."),
     rl_algo: Optional[RLAlgo] = typer.Option(None, help="Override the SB3 algorithm (default dqn)."),
-    reward_scale: Optional[str] = typer.Option(None, help="Override the SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help)."),
+    reward_scale: Optional[str] = typer.Option(None, help="The SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help). Default: huber for DQN (its Huber loss), 1 for PPO."),
     rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
     rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),

@@ -47,7 +47,7 @@ class RunConfig:
     rl_algo: str = "dqn"
     rl_steps: int = 6_000
     rl_eval_every: int | None = None  # default: rl_steps // 4
-    rl_reward_scale: float | str | None = None  # TrainConfig.reward_scale ("huber": DQN's Huber TD loss sees the crash)
+    rl_reward_scale: float | str | None = "auto"  # TrainConfig.reward_scale; "auto": "huber" for DQN, None for PPO
     rl_hyperparameters: dict | None = None  # TrainConfig.hyperparameters (SB3 arguments over highway-env's reference)
     rl_demos: bool = False  # prefill the DQN replay buffer with the style's demos (TrainConfig.demos)
     n_envs: int = 2
@@ -69,7 +69,7 @@ class RunConfig:
     @classmethod
     def full(cls, **kw) -> "RunConfig":
         return cls(**({"styles": STYLES, "algos": ("maxent", "mmp"), "demos": 20, "candidates": 16, "rounds": 3,
-                       "plan_demos": 10, "rl_steps": 50_000, "rl_reward_scale": "huber", "eval_episodes": 20, "shift_episodes": 8,
+                       "plan_demos": 10, "rl_steps": 50_000, "eval_episodes": 20, "shift_episodes": 8,
                        "planner_episodes": 10, "planner_shift_episodes": 5} | kw))
 
 
@@ -146,7 +146,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 train_agent(rpath, adir, TrainConfig(
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
                     eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0,
-                    reward_scale=cfg.rl_reward_scale, hyperparameters=cfg.rl_hyperparameters,
+                    reward_scale=rl_reward_scale(cfg), hyperparameters=cfg.rl_hyperparameters,
                     demos=d if cfg.rl_demos else None), progress=progress)
             agents[style][f"irl-{algo}"] = adir
             tick("train", t0)
@@ -257,6 +257,17 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
 
     write_report(out, results, evals, agents)
     return results
+
+
+def rl_reward_scale(cfg: RunConfig) -> float | str | None:
+    """The :class:`~irl_gym.agents.TrainConfig` ``reward_scale`` of a run's SB3 agents.
+
+    ``"auto"`` (the default) is ``"huber"`` for DQN, whose Huber TD loss otherwise hides the crash's cost (see
+    :func:`irl_gym.agents.huber_reward_scale`), and ``None`` (no scale) for PPO, whose value loss is squared.
+    """
+    if cfg.rl_reward_scale == "auto":
+        return "huber" if cfg.rl_algo == "dqn" else None
+    return cfg.rl_reward_scale
 
 
 def _evaluate_job(job: tuple) -> dict:

@@ -26,8 +26,11 @@ def nearest_table(table: dict[str, dict]) -> str:
 def _rl_options(cfg: dict) -> str:
     """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""``."""
     opts = []
-    if cfg.get("rl_reward_scale") is not None:
-        opts.append(f"reward scale {cfg['rl_reward_scale']}")
+    scale = cfg.get("rl_reward_scale")
+    if scale == "auto":
+        scale = "huber" if cfg.get("rl_algo", "dqn") == "dqn" else None
+    if scale is not None:
+        opts.append(f"reward scale {scale}")
     if cfg.get("rl_hyperparameters"):
         opts.append(", ".join(f"{k} {v}" for k, v in cfg["rl_hyperparameters"].items()))
     if cfg.get("rl_demos"):

@@ -31,3 +31,13 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert "nearest expert" in report and "tailgating/irl-maxent" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
+
+
+def test_run_reward_scale_defaults_to_huber_for_dqn_only():
+    from irl_gym.pipeline import RunConfig, rl_reward_scale
+
+    assert rl_reward_scale(RunConfig()) == "huber"
+    assert rl_reward_scale(RunConfig.full()) == "huber"
+    assert rl_reward_scale(RunConfig(rl_algo="ppo")) is None
+    assert rl_reward_scale(RunConfig(rl_algo="ppo", rl_reward_scale=0.5)) == 0.5
+    assert rl_reward_scale(RunConfig(rl_reward_scale=None)) is None
