@@ -265,9 +265,14 @@ def rl_reward_scale(cfg: RunConfig) -> float | str | None:
     ``"auto"`` (the default) is ``"huber"`` for DQN, whose Huber TD loss otherwise hides the crash's cost (see
     :func:`irl_gym.agents.huber_reward_scale`), and ``None`` (no scale) for PPO, whose value loss is squared.
     """
-    if cfg.rl_reward_scale == "auto":
-        return "huber" if cfg.rl_algo == "dqn" else None
-    return cfg.rl_reward_scale
+    return resolve_rl_reward_scale(cfg.rl_reward_scale, cfg.rl_algo)
+
+
+def resolve_rl_reward_scale(scale: float | str | None, rl_algo: str) -> float | str | None:
+    """``scale`` with ``"auto"`` resolved for ``rl_algo`` (see :func:`rl_reward_scale`)."""
+    if scale == "auto":
+        return "huber" if rl_algo == "dqn" else None
+    return scale
 
 
 def _evaluate_job(job: tuple) -> dict:

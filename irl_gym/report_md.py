@@ -26,9 +26,9 @@ def nearest_table(table: dict[str, dict]) -> str:
 def _rl_options(cfg: dict) -> str:
     """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""``."""
     opts = []
-    scale = cfg.get("rl_reward_scale")
-    if scale == "auto":
-        scale = "huber" if cfg.get("rl_algo", "dqn") == "dqn" else None
+    from irl_gym.pipeline import resolve_rl_reward_scale
+
+    scale = resolve_rl_reward_scale(cfg.get("rl_reward_scale"), cfg.get("rl_algo", "dqn"))
     if scale is not None:
         opts.append(f"reward scale {scale}")
     if cfg.get("rl_hyperparameters"):
