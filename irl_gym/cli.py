@@ -328,7 +328,7 @@ def run(
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
-    from irl_gym.pipeline import STYLES, RunConfig, run as run_pipeline
+    from irl_gym.pipeline import STYLES, RunConfig, StageMismatch, run as run_pipeline
 
     if quick and full:
         raise typer.BadParameter("choose one of --quick and --full")
@@ -346,7 +346,10 @@ def run(
     if rl_demos is not None:
         kw["rl_demos"] = rl_demos
     cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig(**kw)
-    results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))
+    try:
+        results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))
+    except StageMismatch as e:
+        raise typer.BadParameter(str(e), param_hint="--out") from None
     t = Table(title="held-out seeds, default traffic: nearest expert")
     for col in ("agent", "nearest expert", "own-style distance", "collision rate"):
         t.add_column(col)

@@ -119,11 +119,13 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             log(f"[{style}] recording {cfg.demos} expert demonstrations")
             record_style(style, episodes=cfg.demos, seed=cfg.seed, out=ds, workers=cfg.workers, env_config=cfg.env_config, progress=progress)
         d = demos_mod.load(ds)
+        check_reuse(ds, {"episodes": cfg.demos}, {"episodes": len(d)})
         tick("record", t0)
         weights[style] = {}
         for algo in cfg.algos:
             t0 = time.perf_counter()
             rpath = work / f"reward-{style}-{algo}.npz"
+            learn_cfg = learn_settings(cfg, algo)
             if not rpath.is_file():  # a run resumes where it stopped: finished stages are kept in work/
                 log(f"[{style}] learning the reward with {algo}")
                 reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam, reserve=cfg.reserve,
@@ -131,17 +133,24 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                                                    plan_demos=cfg.plan_demos, crash=cfg.crash,
                                                    features=None if cfg.features is None else {"kind": cfg.features}),
                                    progress=progress)
-                rpath.with_suffix(".json").write_text(rep.to_json())
+                tmp = rpath.with_suffix(".json.tmp")
+                tmp.write_text(json.dumps(json.loads(rep.to_json()) | {"run_learn_config": learn_cfg}))
                 reward.save(rpath)
+                tmp.replace(rpath.with_suffix(".json"))
+            rep_json = json.loads(rpath.with_suffix(".json").read_text())
+            if "run_learn_config" in rep_json:  # rewards learned before runs recorded their settings are taken as they are
+                check_reuse(rpath, learn_cfg, rep_json["run_learn_config"])
             reward = load_reward(rpath)
-            curves = json.loads(rpath.with_suffix(".json").read_text())["curves"]
+            curves = rep_json["curves"]
             weights[style][algo] = dict(zip(reward.feature_names, map(float, reward.weights)))
             irl_curves[f"{style}/{algo}"] = curves
             rewards[f"{style}/{algo}"] = reward
             tick("learn", t0)
             t0 = time.perf_counter()
             adir = work / f"agent-{style}-{algo}"
-            if not (adir / "agent.json").is_file():
+            if (adir / "agent.json").is_file():
+                check_agent_reuse(adir, cfg, reward, rpath)
+            else:
                 log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
                 train_agent(rpath, adir, TrainConfig(
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
@@ -273,6 +282,78 @@ def resolve_rl_reward_scale(scale: float | str | None, rl_algo: str) -> float | 
     if scale == "auto":
         return "huber" if rl_algo == "dqn" else None
     return scale
+
+
+def learn_settings(cfg: RunConfig, algo: str) -> dict:
+    """The settings that shape a run's learned reward (recorded with it, compared when a run resumes)."""
+    return {"algo": algo, "demos": cfg.demos, "candidates": cfg.candidates, "rounds": cfg.rounds, "beam": cfg.beam,
+            "reserve": cfg.reserve, "seed": cfg.seed, "plan_demos": cfg.plan_demos, "crash": cfg.crash, "features": cfg.features}
+
+
+class StageMismatch(ValueError):
+    """A finished stage in a run's work folder was made with other settings than the resuming run's."""
+
+
+def check_reuse(path: pathlib.Path, expected: dict, recorded: dict) -> None:
+    """Refuse to resume from a finished stage made with other settings than this run's.
+
+    Raises:
+        StageMismatch: naming the stage's path, each setting that differs (recorded and asked for), and the way out.
+    """
+    diff = {}
+    for k, v in expected.items():
+        old = recorded.get(k)
+        if _norm(old) == _norm(v):
+            continue
+        if isinstance(old, dict) and isinstance(v, dict):  # name the entries that differ, not the whole dict
+            for kk in sorted(set(old) | set(v), key=str):
+                if _norm(old.get(kk)) != _norm(v.get(kk)):
+                    diff[f"{k}.{kk}"] = (old.get(kk), v.get(kk))
+        else:
+            diff[k] = (old, v)
+    if diff:
+        what = "; ".join(f"{k}={old!r}, this run asks for {new!r}" for k, (old, new) in diff.items())
+        raise StageMismatch(f"{path} was made with {what}. A run resumes only from its own settings: "
+                         f"remove {path} to redo it, or pass another --out")
+
+
+def _norm(v):
+    return json.loads(json.dumps(v)) if v is not None else None  # tuples vs lists, as stored in JSON
+
+
+def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: pathlib.Path) -> None:
+    """Check that the SB3 agent in ``adir`` was trained with this run's settings (see :func:`check_reuse`).
+
+    Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
+    ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
+    are in the buffer: their rewards enter the bound, so only its presence is checked), the demos, and that the
+    agent's copy of the reward is the run's ``reward_file`` byte for byte.
+    """
+    from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, sb3_hyperparameters
+
+    rec = read_agent(adir)
+    hyper = sb3_hyperparameters(cfg.rl_algo, cfg.rl_hyperparameters)
+    if cfg.rl_algo == "ppo":
+        hyper["n_steps"] = max(hyper["n_steps"] // cfg.n_envs, 16)
+    expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
+                "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos}
+    recorded = dict(rec, demos="demos" in rec)
+    expected["reward"] = f"the same as {reward_file.name}"
+    same = (adir / rec.get("reward", "reward.npz")).is_file() and \
+        (adir / rec.get("reward", "reward.npz")).read_bytes() == reward_file.read_bytes()
+    recorded["reward"] = expected["reward"] if same else f"another than {reward_file.name}"
+    scale = rl_reward_scale(cfg)
+    if scale is None:
+        expected["reward_scale"], recorded["reward_scale"] = 1.0, rec.get("reward_scale", 1.0)
+    elif scale != "huber" or not cfg.rl_demos:
+        terminal = resolve_terminal("auto", reward)
+        expected["reward_scale"] = resolve_reward_scale(scale, cfg.rl_algo, reward, terminal, hyper["gamma"])
+    elif "reward_scale" not in rec:
+        expected["reward_scale"] = "huber"
+    if isinstance(recorded.get("reward_scale"), float) and isinstance(expected.get("reward_scale"), float) \
+            and abs(recorded["reward_scale"] - expected["reward_scale"]) <= 1e-9 * abs(expected["reward_scale"]):
+        recorded["reward_scale"] = expected["reward_scale"]
+    check_reuse(adir, expected, recorded)
 
 
 def _evaluate_job(job: tuple) -> dict:

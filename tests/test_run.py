@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from typer.testing import CliRunner
 
 from irl_gym.cli import app
@@ -31,6 +33,26 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert "nearest expert" in report and "tailgating/irl-maxent" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
+
+    # resuming: the finished stages pass the check with the run's own settings and are refused with others
+    from irl_gym.pipeline import RunConfig, StageMismatch, check_agent_reuse, learn_settings
+    from irl_gym.rewards import load_reward
+
+    work = out / "work"
+    rpath = work / "reward-tailgating-maxent.npz"
+    same = RunConfig.quick(workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True)
+    check_agent_reuse(work / "agent-tailgating-maxent", same, load_reward(rpath), rpath)
+    assert json.loads(rpath.with_suffix(".json").read_text())["run_learn_config"] == json.loads(json.dumps(learn_settings(same, "maxent")))
+    with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"):
+        check_agent_reuse(work / "agent-tailgating-maxent", RunConfig.quick(rl_steps=400, rl_demos=True), load_reward(rpath), rpath)
+    model = (work / "agent-tailgating-maxent" / "model.zip").read_bytes()
+    monkeypatch.setenv("COLUMNS", "1000")  # rich's error box: one line per message
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
+                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-steps", "400"])
+    assert res.exit_code == 2 and "agent-tailgating-maxent was made with steps=300" in res.output, res.output
+    assert (work / "agent-tailgating-maxent" / "model.zip").read_bytes() == model  # nothing redone or lost
+    res = CliRunner().invoke(app, ["run", "--out", str(out), "--workers", "1"])  # default sizes: 10 demos, not 3
+    assert res.exit_code == 2 and "episodes=3, this run asks for 10" in res.output, res.output
 
 
 def test_run_reward_scale_defaults_to_huber_for_dqn_only():
