@@ -111,6 +111,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     def tick(name: str, t0: float) -> None:
         timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
 
+    check_work(work, cfg)  # before any work: a resumed run reuses only stages made with its own settings
+
     for style in cfg.styles:
         agents[style] = {}
         t0 = time.perf_counter()
@@ -119,7 +121,6 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             log(f"[{style}] recording {cfg.demos} expert demonstrations")
             record_style(style, episodes=cfg.demos, seed=cfg.seed, out=ds, workers=cfg.workers, env_config=cfg.env_config, progress=progress)
         d = demos_mod.load(ds)
-        check_reuse(ds, {"episodes": cfg.demos}, {"episodes": len(d)})
         tick("record", t0)
         weights[style] = {}
         for algo in cfg.algos:
@@ -138,8 +139,6 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                 reward.save(rpath)
                 tmp.replace(rpath.with_suffix(".json"))
             rep_json = json.loads(rpath.with_suffix(".json").read_text())
-            if "run_learn_config" in rep_json:  # rewards learned before runs recorded their settings are taken as they are
-                check_reuse(rpath, learn_cfg, rep_json["run_learn_config"])
             reward = load_reward(rpath)
             curves = rep_json["curves"]
             weights[style][algo] = dict(zip(reward.feature_names, map(float, reward.weights)))
@@ -148,9 +147,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             tick("learn", t0)
             t0 = time.perf_counter()
             adir = work / f"agent-{style}-{algo}"
-            if (adir / "agent.json").is_file():
-                check_agent_reuse(adir, cfg, reward, rpath)
-            else:
+            if not (adir / "agent.json").is_file():
                 log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
                 train_agent(rpath, adir, TrainConfig(
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
@@ -315,6 +312,30 @@ def check_reuse(path: pathlib.Path, expected: dict, recorded: dict) -> None:
         what = "; ".join(f"{k}={old!r}, this run asks for {new!r}" for k, (old, new) in diff.items())
         raise StageMismatch(f"{path} was made with {what}. A run resumes only from its own settings: "
                          f"remove {path} to redo it, or pass another --out")
+
+
+def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
+    """Check every finished stage in ``work`` against ``cfg`` (:func:`check_reuse`): the demos' episode count,
+    each reward's learner settings (rewards from before runs recorded them are taken as they are) and each
+    SB3 agent (:func:`check_agent_reuse`). Raises :class:`StageMismatch` on the first difference."""
+    from irl_gym import demos as demos_mod
+    from irl_gym.rewards import load_reward
+
+    for style in cfg.styles:
+        ds = work / f"demos-{style}"
+        if ds.exists():
+            check_reuse(ds, {"episodes": cfg.demos}, {"episodes": len(demos_mod.load(ds))})
+        for algo in cfg.algos:
+            rpath = work / f"reward-{style}-{algo}.npz"
+            if not rpath.is_file():
+                continue
+            rep = rpath.with_suffix(".json")
+            rec = json.loads(rep.read_text()).get("run_learn_config") if rep.is_file() else None
+            if rec is not None:
+                check_reuse(rpath, learn_settings(cfg, algo), rec)
+            adir = work / f"agent-{style}-{algo}"
+            if (adir / "agent.json").is_file():
+                check_agent_reuse(adir, cfg, load_reward(rpath), rpath)
 
 
 def _norm(v):

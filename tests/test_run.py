@@ -46,6 +46,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"):
         check_agent_reuse(work / "agent-tailgating-maxent", RunConfig.quick(rl_steps=400, rl_demos=True), load_reward(rpath), rpath)
     model = (work / "agent-tailgating-maxent" / "model.zip").read_bytes()
+    listing = sorted(p.relative_to(out) for p in out.rglob("*"))
     monkeypatch.setenv("COLUMNS", "1000")  # rich's error box: one line per message
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
                                    "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-steps", "400"])
@@ -53,6 +54,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert (work / "agent-tailgating-maxent" / "model.zip").read_bytes() == model  # nothing redone or lost
     res = CliRunner().invoke(app, ["run", "--out", str(out), "--workers", "1"])  # default sizes: 10 demos, not 3
     assert res.exit_code == 2 and "episodes=3, this run asks for 10" in res.output, res.output
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == listing
 
 
 def test_run_reward_scale_defaults_to_huber_for_dqn_only():
