@@ -324,6 +324,7 @@ def run(
     reward_scale: Optional[str] = typer.Option(None, help="The SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help). Default: huber for DQN (its Huber loss), 1 for PPO."),
     rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
     rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
+    rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: the reward's crash_reward (q = 1/2)."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
 ):
@@ -345,6 +346,10 @@ def run(
         kw["rl_hyperparameters"] = parse_json_option(rl_hyperparameters, "--rl-hyperparameters")
     if rl_demos is not None:
         kw["rl_demos"] = rl_demos
+    if rl_crash_risk is not None:
+        if not 0 < rl_crash_risk < 1:
+            raise typer.BadParameter(f"must be in (0, 1), got {rl_crash_risk}", param_hint="--rl-crash-risk")
+        kw["rl_crash_risk"] = rl_crash_risk
     cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig(**kw)
     try:
         results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))

@@ -50,6 +50,7 @@ class RunConfig:
     rl_reward_scale: float | str | None = "auto"  # TrainConfig.reward_scale; "auto": "huber" for DQN, None for PPO
     rl_hyperparameters: dict | None = None  # TrainConfig.hyperparameters (SB3 arguments over highway-env's reference)
     rl_demos: bool = False  # prefill the DQN replay buffer with the style's demos (TrainConfig.demos)
+    rl_crash_risk: float | None = None  # TrainConfig.crash_risk, the crash value set from the style's demos
     n_envs: int = 2
     eval_episodes: int = 10
     shift_episodes: int = 5
@@ -153,7 +154,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
                     eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0,
                     reward_scale=rl_reward_scale(cfg), hyperparameters=cfg.rl_hyperparameters,
-                    demos=d if cfg.rl_demos else None), progress=progress)
+                    demos=d if cfg.rl_demos or cfg.rl_crash_risk is not None else None, demo_prefill=cfg.rl_demos,
+                    crash_risk=cfg.rl_crash_risk), progress=progress)
             agents[style][f"irl-{algo}"] = adir
             tick("train", t0)
         t0 = time.perf_counter()
@@ -347,7 +349,8 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
 
     Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
-    are in the buffer: their rewards enter the bound, so only its presence is checked), the demos, and that the
+    are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
+    the demos, the crash risk, and that the
     agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
     from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, sb3_hyperparameters
@@ -357,8 +360,8 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     if cfg.rl_algo == "ppo":
         hyper["n_steps"] = max(hyper["n_steps"] // cfg.n_envs, 16)
     expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
-                "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos}
-    recorded = dict(rec, demos="demos" in rec)
+                "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": cfg.rl_crash_risk}
+    recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0)
     expected["reward"] = f"the same as {reward_file.name}"
     same = (adir / rec.get("reward", "reward.npz")).is_file() and \
         (adir / rec.get("reward", "reward.npz")).read_bytes() == reward_file.read_bytes()
@@ -366,7 +369,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     scale = rl_reward_scale(cfg)
     if scale is None:
         expected["reward_scale"], recorded["reward_scale"] = 1.0, rec.get("reward_scale", 1.0)
-    elif scale != "huber" or not cfg.rl_demos:
+    elif scale != "huber" or not (cfg.rl_demos or cfg.rl_crash_risk is not None):
         terminal = resolve_terminal("auto", reward)
         expected["reward_scale"] = resolve_reward_scale(scale, cfg.rl_algo, reward, terminal, hyper["gamma"])
     elif "reward_scale" not in rec:

@@ -35,6 +35,8 @@ def _rl_options(cfg: dict) -> str:
         opts.append(", ".join(f"{k} {v}" for k, v in cfg["rl_hyperparameters"].items()))
     if cfg.get("rl_demos"):
         opts.append("demos in the replay buffer")
+    if cfg.get("rl_crash_risk") is not None:
+        opts.append(f"crash risk {cfg['rl_crash_risk']}")
     return f" ({'; '.join(opts)})" if opts else ""
 
 

@@ -13,11 +13,12 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     monkeypatch.setenv("IRL_GYM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "report"
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
-                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos"])
+                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-crash-risk", "0.2"])
     assert res.exit_code == 0, res.output
     agent = json.loads((out / "work" / "agent-tailgating-maxent" / "agent.json").read_text())
     assert agent["hyperparameters"]["gamma"] == 0.9 and agent["demo_transitions"] > 0
     assert 0 < agent["reward_scale"] < 0.1  # the Huber factor (1 - gamma) / (2 m)
+    assert agent["crash_risk"] == 0.2 and agent["crash_reward"] <= agent["crash_reward_learned"]
     for name in ("report.md", "results.json", "weights.png", "style_metrics.png", "training_curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
@@ -31,7 +32,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent.gif", "tailgating-planner-maxent.gif"]
     report = (out / "report.md").read_text()
     assert "nearest expert" in report and "tailgating/irl-maxent" in report
-    assert "(reward scale huber; gamma 0.9; demos in the replay buffer)" in report
+    assert "(reward scale huber; gamma 0.9; demos in the replay buffer; crash risk 0.2)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
 
     # resuming: the finished stages pass the check with the run's own settings and are refused with others
@@ -40,16 +41,19 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
 
     work = out / "work"
     rpath = work / "reward-tailgating-maxent.npz"
-    same = RunConfig.quick(workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True)
+    same = RunConfig.quick(workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True,
+                          rl_crash_risk=0.2)
     check_agent_reuse(work / "agent-tailgating-maxent", same, load_reward(rpath), rpath)
     assert json.loads(rpath.with_suffix(".json").read_text())["run_learn_config"] == json.loads(json.dumps(learn_settings(same, "maxent")))
-    with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"):
+    with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"
+                                            r".*crash_risk=0.2, this run asks for None"):
         check_agent_reuse(work / "agent-tailgating-maxent", RunConfig.quick(rl_steps=400, rl_demos=True), load_reward(rpath), rpath)
     model = (work / "agent-tailgating-maxent" / "model.zip").read_bytes()
     listing = sorted(p.relative_to(out) for p in out.rglob("*"))
     monkeypatch.setenv("COLUMNS", "1000")  # rich's error box: one line per message
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
-                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-steps", "400"])
+                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-crash-risk", "0.2",
+                                   "--rl-steps", "400"])
     assert res.exit_code == 2 and "agent-tailgating-maxent was made with steps=300" in res.output, res.output
     assert (work / "agent-tailgating-maxent" / "model.zip").read_bytes() == model  # nothing redone or lost
     res = CliRunner().invoke(app, ["run", "--out", str(out), "--workers", "1"])  # default sizes: 10 demos, not 3
@@ -65,3 +69,10 @@ def test_run_reward_scale_defaults_to_huber_for_dqn_only():
     assert rl_reward_scale(RunConfig(rl_algo="ppo")) is None
     assert rl_reward_scale(RunConfig(rl_algo="ppo", rl_reward_scale=0.5)) == 0.5
     assert rl_reward_scale(RunConfig(rl_reward_scale=None)) is None
+
+
+def test_run_refuses_a_crash_risk_outside_0_1(tmp_path, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "1000")
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-crash-risk", "1.5"])
+    assert res.exit_code == 2 and "--rl-crash-risk" in res.output and "must be in (0, 1), got 1.5" in res.output, res.output
+    assert not (tmp_path / "r").exists()
