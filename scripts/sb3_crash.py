@@ -5,7 +5,9 @@ usage: python scripts/sb3_crash.py STYLE ALGO LABEL STEPS ['{"TrainConfig field"
 
 The rewards and demos are read from $IRL_GYM_WORK (default runs/flagship3/work: reward-STYLE-ALGO.npz,
 demos-STYLE/); ``"demos": "own"`` stands for the style's demos. Agents go to runs/sb3_crash/STYLE-ALGO-LABEL-STEPS,
-one JSON row per run is appended to runs/sb3_crash/results.jsonl (expert metrics cached in experts.json).
+one JSON row per run is appended to runs/sb3_crash/results.jsonl (expert metrics cached in experts.json). The agents
+are trained as `irl-gym run` trains its own (2 envs, periodic evaluations every steps/4, no checkpoints), so a
+run's work folder can take them as agent-STYLE-ALGO.
 Example: python scripts/sb3_crash.py tailgating maxent huber 6000 '{"reward_scale": "huber"}'
 """
 import json
@@ -34,7 +36,7 @@ def main():
     if isinstance(extra.get("demos"), str) and extra["demos"] == "own":
         extra["demos"] = str(W / f"demos-{style}")
     t0 = time.perf_counter()
-    train_agent(W / f"reward-{style}-{algo}.npz", out, TrainConfig(steps=steps, n_envs=2, eval_every=0, checkpoint_every=0, **extra), progress=False)
+    train_agent(W / f"reward-{style}-{algo}.npz", out, TrainConfig(**({"steps": steps, "n_envs": 2, "eval_every": max(steps // 4, 1), "checkpoint_every": 0} | extra)), progress=False)
     train_s = time.perf_counter() - t0
     m = evaluate_agent(out, episodes=20, seed=100)["metrics"]
     near, dist = nearest_expert(m.mean, experts)
