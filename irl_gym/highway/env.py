@@ -67,15 +67,19 @@ def highway_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
     return merged
 
 
-def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | None = None) -> gym.Env:
+def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | None = None, *,
+                     fast_observation: bool = True) -> gym.Env:
     """Make ``highway-fast-v0`` with the shared irl-gym action config.
 
     Args:
         config: highway-env config overrides merged into :data:`DEFAULT_CONFIG` (nested dicts merge).
         render_mode: ``None`` or ``"rgb_array"`` (headless 600x150 frames).
+        fast_observation: compute the ``Kinematics`` observation with numpy instead of pandas
+            (:class:`irl_gym.highway.fast_obs.FastKinematics`: the identical array, a faster step).
 
     Returns:
-        The env (with gymnasium's usual wrappers); ``env.unwrapped`` is the ``HighwayEnvFast``.
+        The env (with gymnasium's usual wrappers, and :class:`~irl_gym.highway.fast_obs.FastKinematics` outermost
+        unless ``fast_observation=False``); ``env.unwrapped`` is the ``HighwayEnvFast``.
 
     Example:
         >>> env = make_highway_env({"duration": 10})
@@ -85,4 +89,9 @@ def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | No
     """
     if render_mode not in (None, "rgb_array"):
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-    return gym.make(ENV_ID, config=highway_config(config), render_mode=render_mode)
+    env = gym.make(ENV_ID, config=highway_config(config), render_mode=render_mode)
+    if fast_observation:
+        from irl_gym.highway.fast_obs import FastKinematics
+
+        env = FastKinematics(env)
+    return env
