@@ -5,7 +5,7 @@ usage: python scripts/sb3_crash.py STYLE ALGO LABEL STEPS ['{"TrainConfig field"
 
 The rewards and demos are read from $IRL_GYM_WORK (default runs/flagship3/work: reward-STYLE-ALGO.npz,
 demos-STYLE/); ``"demos": "own"`` stands for the style's demos. Agents go to runs/sb3_crash/STYLE-ALGO-LABEL-STEPS,
-one JSON row per run is appended to runs/sb3_crash/results.jsonl (expert metrics cached in experts.json). The agents
+one JSON row per (style, algo, label, steps) is kept in runs/sb3_crash/results.jsonl (a rerun replaces it) (expert metrics cached in experts.json). The agents
 are trained as `irl-gym run` trains its own (2 envs, periodic evaluations every steps/4, no checkpoints), so a
 run's work folder can take them as agent-STYLE-ALGO.
 Example: python scripts/sb3_crash.py tailgating maxent huber 6000 '{"reward_scale": "huber"}'
@@ -47,8 +47,13 @@ def main():
                time_behind=round(m.mean["time_behind"], 3), lc_per_min=round(m.mean["lane_changes_per_min"], 2),
                clearance=round(m.mean["mean_clearance_m"], 2), train_s=round(train_s), cmd=" ".join(sys.argv))
     print(json.dumps(row))
-    with open(root / "results.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
+    res = root / "results.jsonl"  # one row per (style, algo, label, steps): a rerun replaces its row
+    key = lambda r: (r["style"], r["algo"], r["fix"], r["steps"])  # noqa: E731
+    rows = [json.loads(x) for x in res.read_text().splitlines() if x.strip()] if res.is_file() else []
+    rows = [r for r in rows if key(r) != key(row)] + [row]
+    tmp = res.with_suffix(".jsonl.tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(res)
 
 
 if __name__ == '__main__':
