@@ -116,7 +116,10 @@ def plot_training_curves(irl_curves: dict[str, list[dict]], rl_history: dict[str
     b.set_xlabel("SB3 timesteps")
     b.set_ylabel("learned return (held-out seeds)")
     b.set_title("RL on the learned reward")
-    b.legend(fontsize=7)
+    if any(rl_history.values()):
+        b.legend(fontsize=7)
+    else:  # agents trained with eval_every=0 (e.g. by scripts/sb3_crash.py before it evaluated) have no curve
+        b.text(0.5, 0.5, "no periodic evaluations recorded", ha="center", va="center", transform=b.transAxes)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -76,3 +76,15 @@ def test_run_refuses_a_crash_risk_outside_0_1(tmp_path, monkeypatch):
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-crash-risk", "1.5"])
     assert res.exit_code == 2 and "--rl-crash-risk" in res.output and "must be in (0, 1), got 1.5" in res.output, res.output
     assert not (tmp_path / "r").exists()
+
+
+def test_training_curves_without_rl_evaluations(tmp_path):
+    import warnings
+
+    from irl_gym.report import plot_training_curves
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib warns on a legend without labelled lines
+        path = plot_training_curves({"tailgating/maxent": [{"objective": [3.0, 2.0, 1.5]}]}, {"tailgating/irl-maxent": []},
+                                    tmp_path / "curves.png")
+    assert path.stat().st_size > 0
