@@ -128,7 +128,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             t0 = time.perf_counter()
             rpath = work / f"reward-{style}-{algo}.npz"
             learn_cfg = learn_settings(cfg, algo)
-            if not rpath.is_file():  # a run resumes where it stopped: finished stages are kept in work/
+            if not (rpath.is_file() and rpath.with_suffix(".json").is_file()):  # a run resumes where it stopped:
+                # finished stages are kept in work/ (the report .json is renamed into place last)
                 log(f"[{style}] learning the reward with {algo}")
                 reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam, reserve=cfg.reserve,
                                                    workers=cfg.workers, cache_dir=cache, seed=cfg.seed,
@@ -148,7 +149,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             tick("learn", t0)
             t0 = time.perf_counter()
             adir = work / f"agent-{style}-{algo}"
-            if not (adir / "agent.json").is_file():
+            if (adir / "agent.json").is_file():  # checked up front too; again for a reward learned anew just now
+                check_agent_reuse(adir, cfg, reward, rpath)
+            else:
                 log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
                 train_agent(rpath, adir, TrainConfig(
                     algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
@@ -313,7 +316,7 @@ def check_reuse(path: pathlib.Path, expected: dict, recorded: dict) -> None:
     if diff:
         what = "; ".join(f"{k}={old!r}, this run asks for {new!r}" for k, (old, new) in diff.items())
         raise StageMismatch(f"{path} was made with {what}. A run resumes only from its own settings: "
-                         f"remove {path} to redo it, or pass another --out")
+                            f"remove {path} to redo it, or pass another --out")
 
 
 def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
@@ -332,7 +335,9 @@ def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
             if not rpath.is_file():
                 continue
             rep = rpath.with_suffix(".json")
-            rec = json.loads(rep.read_text()).get("run_learn_config") if rep.is_file() else None
+            if not rep.is_file():  # a reward saved without its report is unfinished: the run learns it again
+                continue
+            rec = json.loads(rep.read_text()).get("run_learn_config")
             if rec is not None:
                 check_reuse(rpath, learn_settings(cfg, algo), rec)
             adir = work / f"agent-{style}-{algo}"
@@ -350,8 +355,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
-    the demos, the crash risk, and that the
-    agent's copy of the reward is the run's ``reward_file`` byte for byte.
+    the demos, the crash risk, and that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
     from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, sb3_hyperparameters
 
