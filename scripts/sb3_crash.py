@@ -5,11 +5,12 @@ usage: python scripts/sb3_crash.py STYLE ALGO LABEL STEPS ['{"TrainConfig field"
 
 The rewards and demos are read from $IRL_GYM_WORK (default runs/flagship3/work: reward-STYLE-ALGO.npz,
 demos-STYLE/); ``"demos": "own"`` stands for the style's demos. Agents go to runs/sb3_crash/STYLE-ALGO-LABEL-STEPS,
-one JSON row per (style, algo, label, steps) is kept in runs/sb3_crash/results.jsonl (a rerun replaces it) (expert metrics cached in experts.json). The agents
-are trained as `irl-gym run` trains its own (2 envs, periodic evaluations every steps/4, no checkpoints), so a
-run's work folder can take them as agent-STYLE-ALGO.
+one JSON row per (style, algo, label, steps) is kept in runs/sb3_crash/results.jsonl (a rerun replaces its row;
+expert metrics are cached in experts.json). The agents are trained as `irl-gym run` trains its own (2 envs,
+periodic evaluations every steps/4, no checkpoints), so a run's work folder can take them as agent-STYLE-ALGO.
 Example: python scripts/sb3_crash.py tailgating maxent huber 6000 '{"reward_scale": "huber"}'
 """
+import fcntl
 import json
 import os
 import pathlib
@@ -49,11 +50,13 @@ def main():
     print(json.dumps(row))
     res = root / "results.jsonl"  # one row per (style, algo, label, steps): a rerun replaces its row
     key = lambda r: (r["style"], r["algo"], r["fix"], r["steps"])  # noqa: E731
-    rows = [json.loads(x) for x in res.read_text().splitlines() if x.strip()] if res.is_file() else []
-    rows = [r for r in rows if key(r) != key(row)] + [row]
-    tmp = res.with_suffix(".jsonl.tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(res)
+    with open(root / ".results.lock", "w") as lock:  # runs two at a time finish together: one writer at a time
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        rows = [json.loads(x) for x in res.read_text().splitlines() if x.strip()] if res.is_file() else []
+        rows = [r for r in rows if key(r) != key(row)] + [row]
+        tmp = res.with_suffix(f".jsonl.{os.getpid()}.tmp")
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        tmp.replace(res)
 
 
 if __name__ == '__main__':
