@@ -239,8 +239,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
     cls = DQN if cfg.algo == "dqn" else PPO
-    if cfg.algo == "ppo":
-        hyper["n_steps"] = max(hyper["n_steps"] // cfg.n_envs, 16)
+    hyper = rollout_per_env(cfg.algo, hyper, cfg.n_envs)
     model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=list(cfg.net_arch)), seed=cfg.seed, verbose=0,
                 tensorboard_log=str(out / "tb"), device="cpu", **hyper)
     n_demo = 0
@@ -273,6 +272,13 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
+
+
+def rollout_per_env(algo: str, hyper: dict[str, Any], n_envs: int) -> dict[str, Any]:
+    """``hyper`` as the agent is built with it on ``n_envs`` envs: PPO's ``n_steps`` is per env (at least 16)."""
+    if algo != "ppo":
+        return hyper
+    return dict(hyper, n_steps=max(hyper["n_steps"] // n_envs, 16))
 
 
 def sb3_hyperparameters(algo: str, overrides: dict | None = None) -> dict[str, Any]:

@@ -128,8 +128,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             t0 = time.perf_counter()
             rpath = work / f"reward-{style}-{algo}.npz"
             learn_cfg = learn_settings(cfg, algo)
-            if not (rpath.is_file() and rpath.with_suffix(".json").is_file()):  # a run resumes where it stopped:
-                # finished stages are kept in work/ (the report .json is renamed into place last)
+            learned_now = not (rpath.is_file() and rpath.with_suffix(".json").is_file())
+            if learned_now:  # a run resumes where it stopped: finished stages are kept in work/
+                # (the report .json is renamed into place last, so a reward without it is unfinished)
                 log(f"[{style}] learning the reward with {algo}")
                 reward, rep = learn(d, LearnConfig(algo=algo, candidates=cfg.candidates, rounds=cfg.rounds, beam=cfg.beam, reserve=cfg.reserve,
                                                    workers=cfg.workers, cache_dir=cache, seed=cfg.seed,
@@ -149,8 +150,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             tick("learn", t0)
             t0 = time.perf_counter()
             adir = work / f"agent-{style}-{algo}"
-            if (adir / "agent.json").is_file():  # checked up front too; again for a reward learned anew just now
-                check_agent_reuse(adir, cfg, reward, rpath)
+            if (adir / "agent.json").is_file():
+                if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
+                    check_agent_reuse(adir, cfg, reward, rpath)
             else:
                 log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
                 train_agent(rpath, adir, TrainConfig(
@@ -357,12 +359,10 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
     the demos, the crash risk, and that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
-    from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, sb3_hyperparameters
+    from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, rollout_per_env, sb3_hyperparameters
 
     rec = read_agent(adir)
-    hyper = sb3_hyperparameters(cfg.rl_algo, cfg.rl_hyperparameters)
-    if cfg.rl_algo == "ppo":
-        hyper["n_steps"] = max(hyper["n_steps"] // cfg.n_envs, 16)
+    hyper = rollout_per_env(cfg.rl_algo, sb3_hyperparameters(cfg.rl_algo, cfg.rl_hyperparameters), cfg.n_envs)
     expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
                 "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": cfg.rl_crash_risk}
     recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0)
