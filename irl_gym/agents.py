@@ -37,6 +37,11 @@ import numpy as np
 from irl_gym._io import write_json_atomic
 
 AGENT_FILE = "agent.json"
+#: How ``TrainConfig.crash_risk`` sets the crash value (recorded in agent.json, compared when a run resumes):
+#: :func:`crash_reward_for_risk` over the demos, not capped by the reward's own value. Agents recorded before
+#: the rule had no ``crash_rule`` and were capped at the reward's ``crash_reward``.
+CRASH_RULE = "risk over the demos"
+CRASH_RULE_CAPPED = "risk over the demos, capped at the reward's crash_reward"
 
 #: highway-env's DQN reference (scripts/sb3_highway_dqn.py): net [256, 256], gamma 0.8, 2e4 steps.
 DQN_DEFAULTS: dict[str, Any] = dict(
@@ -151,7 +156,9 @@ class TrainConfig:
             ``crash_reward``. See :func:`crash_reward_for_risk`: the crash is made worth
             ``lo - (hi - lo)(1 - q)/q`` per step (``lo``, ``hi``: the demos' per-step learned rewards), so a
             gamble that risks a crash with probability ``q`` or more is not worth any gain over the effective
-            horizon; the reward's ``crash_reward`` (``q`` = 1/2 over the learner's support) stays the cap.
+            horizon. It replaces the reward's ``crash_reward`` (``q`` = 1/2 over the learner's support, which can
+            stand for a much smaller risk over the demos); the agent's ``agent.json`` records both values and the
+            risk the learner's value stands for (``crash_risk_learned``).
         demo_prefill: with ``demos``, prefill the replay buffer with them (default); ``False``: the demos only
             set ``crash_risk``'s crash value.
         reward_scale: a positive factor on the reward the agent is trained on (terminal valuation and demo
@@ -225,8 +232,9 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
             if terminal != "infeasible":
                 raise ValueError(f"crash_risk sets the crash value of terminal='infeasible', got terminal={terminal!r}")
             steps_r = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal="plain")["rewards"]
-            crash_info = {"crash_risk": float(cfg.crash_risk), "crash_reward_learned": float(reward.crash_reward)}
-            reward.crash_reward = crash_reward_for_risk(reward.crash_reward, steps_r, cfg.crash_risk)
+            crash_info = {"crash_risk": float(cfg.crash_risk), "crash_reward_learned": float(reward.crash_reward),
+                          "crash_risk_learned": crash_risk_of(reward.crash_reward, steps_r), "crash_rule": CRASH_RULE}
+            reward.crash_reward = crash_reward_for_risk(steps_r, cfg.crash_risk)
             crash_info["crash_reward"] = float(reward.crash_reward)
         if cfg.demo_prefill:
             trans = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal=terminal)
@@ -356,7 +364,7 @@ def resolve_reward_scale(reward_scale, algo: str, reward, terminal: str, gamma: 
     return x
 
 
-def crash_reward_for_risk(crash_reward: float, step_rewards, risk: float) -> float:
+def crash_reward_for_risk(step_rewards, risk: float) -> float:
     """The per-step crash value that makes a crash risk of ``risk`` or more never worth taking.
 
     Rule. A risky action may gain at most ``s = hi - lo`` per step over a safe one (``lo``, ``hi``: the
@@ -366,12 +374,15 @@ def crash_reward_for_risk(crash_reward: float, step_rewards, risk: float) -> flo
     of that horizon against driving on safely. The gamble is not worth it once ``q (lo - c) >= (1 - q) s``,
     so setting ``c = lo - s (1 - q)/q`` rules out every gamble with crash probability ``>= q`` (the
     discount factors cancel). ``q = 1/2`` gives ``lo - s``, :func:`irl_gym.trajectory.learn.crash_reward_of`'s
-    rule over the learner's support: that crash value still lets an agent accept up to even odds of
-    crashing. The result is capped at ``crash_reward`` (a crash is never made cheaper than the learner
-    valued it).
+    rule over the learner's support.
+
+    The value replaces the reward's own ``crash_reward``; it is not capped by it. The learner's value is the
+    same rule at ``q = 1/2`` over a wider set (its whole support, bad candidates included), so over the demos'
+    own spread it can stand for a much smaller risk: for the flagship's evasive MaxEnt reward ``-8.09`` is
+    ``q = 0.12`` over its demos, where the aggressive reward's ``-2.03`` is ``q = 0.41``. One ``risk`` thus
+    means the same risk tolerance for every reward.
 
     Args:
-        crash_reward: the reward's own ``crash_reward``.
         step_rewards: per-step learned rewards of crash-free driving (at least one).
         risk: ``q`` in (0, 1).
     """
@@ -382,7 +393,18 @@ def crash_reward_for_risk(crash_reward: float, step_rewards, risk: float) -> flo
     if r.size == 0 or not np.all(np.isfinite(r)):
         raise ValueError("crash_reward_for_risk needs finite per-step rewards of crash-free driving")
     lo, hi = float(r.min()), float(r.max())
-    return float(min(float(crash_reward), lo - (hi - lo) * (1.0 - q) / q))
+    return float(lo - (hi - lo) * (1.0 - q) / q)
+
+
+def crash_risk_of(crash_reward: float, step_rewards) -> float:
+    """The crash risk ``q`` a per-step crash value stands for over ``step_rewards`` (the inverse of
+    :func:`crash_reward_for_risk`): ``s / (lo - c + s)``; 1 when the crash is worth ``lo`` or more."""
+    r = np.asarray(step_rewards, dtype=np.float64)
+    lo, s = float(r.min()), float(r.max() - r.min())
+    gap = lo - float(crash_reward)
+    if gap <= 0:
+        return 1.0
+    return float(s / (gap + s)) if s > 0 else 0.0
 
 
 def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, horizon: int, terminal: str) -> dict[str, np.ndarray]:

@@ -224,7 +224,7 @@ def train(
     eval_every: int = typer.Option(5_000, min=0, help="Steps between style evaluations on held-out seeds (0: none)."),
     demos: Optional[str] = typer.Option(None, help="DQN only: prefill the replay buffer with these demonstrations (Minari dataset), replayed in the training env and relabelled by the learned reward (DQfD-style; needs the demos' env config)."),
     reward_scale: Optional[str] = typer.Option(None, help="Factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.agents.huber_reward_scale). Default: 1."),
-    crash_risk: Optional[float] = typer.Option(None, help="With --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), capped at the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
+    crash_risk: Optional[float] = typer.Option(None, help="With --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), in place of the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""

@@ -357,15 +357,19 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
-    the demos, the crash risk, and that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
+    the demos, the crash risk and the rule that set the crash value from it, and that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
-    from irl_gym.agents import read_agent, resolve_reward_scale, resolve_terminal, rollout_per_env, sb3_hyperparameters
+    from irl_gym.agents import (CRASH_RULE, CRASH_RULE_CAPPED, read_agent, resolve_reward_scale, resolve_terminal,
+                                rollout_per_env, sb3_hyperparameters)
 
     rec = read_agent(adir)
     hyper = rollout_per_env(cfg.rl_algo, sb3_hyperparameters(cfg.rl_algo, cfg.rl_hyperparameters), cfg.n_envs)
     expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
                 "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": cfg.rl_crash_risk}
     recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0)
+    if cfg.rl_crash_risk is not None:  # how the crash risk set the crash value
+        expected["crash_rule"] = CRASH_RULE
+        recorded["crash_rule"] = rec.get("crash_rule", CRASH_RULE_CAPPED if rec.get("crash_risk") is not None else None)
     expected["reward"] = f"the same as {reward_file.name}"
     same = (adir / rec.get("reward", "reward.npz")).is_file() and \
         (adir / rec.get("reward", "reward.npz")).read_bytes() == reward_file.read_bytes()

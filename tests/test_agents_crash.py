@@ -4,8 +4,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.agents import (TrainConfig, crash_reward_for_risk, demo_transitions, huber_reward_scale,
-                            prefill_replay_buffer, read_agent, train_agent)
+from irl_gym.agents import (CRASH_RULE, TrainConfig, crash_reward_for_risk, crash_risk_of, demo_transitions,
+                            huber_reward_scale, prefill_replay_buffer, read_agent, train_agent)
 from irl_gym.features.highway import HighwayFeatures
 from irl_gym.rewards import LinearReward
 
@@ -14,14 +14,21 @@ TINY = {"duration": 6, "vehicles_count": 6}
 
 def test_crash_reward_for_risk_rule():
     steps = np.array([-1.0, 0.5, 2.0])  # lo -1, hi 2, spread 3
-    assert crash_reward_for_risk(-2.0, steps, 0.5) == pytest.approx(-1.0 - 3.0)
-    assert crash_reward_for_risk(-2.0, steps, 0.1) == pytest.approx(-1.0 - 3.0 * 9)
-    assert crash_reward_for_risk(-100.0, steps, 0.5) == -100.0  # never cheaper than the learner's own crash value
+    assert crash_reward_for_risk(steps, 0.5) == pytest.approx(-1.0 - 3.0)
+    assert crash_reward_for_risk(steps, 0.1) == pytest.approx(-1.0 - 3.0 * 9)
+    assert crash_reward_for_risk(steps, 0.25) == pytest.approx(-1.0 - 3.0 * 3)
     for bad in (0.0, 1.0, -0.2, 1.5):
         with pytest.raises(ValueError, match="crash_risk"):
-            crash_reward_for_risk(-5.0, steps, bad)
+            crash_reward_for_risk(steps, bad)
     with pytest.raises(ValueError):
-        crash_reward_for_risk(-5.0, [], 0.1)
+        crash_reward_for_risk([], 0.1)
+
+
+@pytest.mark.parametrize("q", [0.9, 0.5, 0.25, 0.12, 0.01])
+def test_crash_risk_of_inverts_the_rule(q):
+    steps = np.array([-1.2, -0.6, -0.2])
+    assert crash_risk_of(crash_reward_for_risk(steps, q), steps) == pytest.approx(q)
+    assert crash_risk_of(-0.5, steps) == 1.0  # a crash worth more than the worst feasible step: any risk pays
 
 
 @pytest.mark.parametrize("q", [0.5, 0.2, 0.05])
@@ -29,7 +36,7 @@ def test_crash_risk_makes_gambles_at_or_above_q_not_worth_it(q):
     """Over any horizon and discount: safe driving at lo beats a gamble that earns hi but crashes with
     probability q' (the crash and the steps after it worth c each) exactly when q' > q."""
     lo, hi = -0.7, 1.9
-    c = crash_reward_for_risk(0.0, [lo, hi], q)
+    c = crash_reward_for_risk([lo, hi], q)
     for gamma, n in ((0.8, 30), (0.99, 200)):
         F = (1 - gamma ** n) / (1 - gamma)
         safe = lo * F
@@ -108,8 +115,10 @@ def test_train_with_demos_and_crash_risk(tmp_path, tiny_demos):
     tr_rewards = demo_transitions(tiny_demos, r, TINY, gamma=0.8, horizon=6, terminal="plain")["rewards"]
     assert meta["demo_transitions"] == len(tr_rewards) and meta["terminal"] == "infeasible"
     lo, hi = tr_rewards.min(), tr_rewards.max()
-    assert meta["crash_reward"] == pytest.approx(min(-4.0, lo - 9 * (hi - lo)))
-    assert meta["crash_reward_learned"] == -4.0
+    assert meta["crash_reward"] == pytest.approx(lo - 9 * (hi - lo))  # the rule over the demos, not capped at -4
+    assert meta["crash_reward_learned"] == -4.0 and meta["crash_rule"] == CRASH_RULE
+    assert meta["crash_risk_learned"] == pytest.approx(crash_risk_of(-4.0, tr_rewards))
+    assert meta["crash_reward"] != pytest.approx(-4.0)
     with pytest.raises(ValueError, match="needs demos"):
         train_agent(path, tmp_path / "b", TrainConfig(steps=10, env_config=TINY, crash_risk=0.1), progress=False)
     with pytest.raises(ValueError, match="dqn"):

@@ -18,7 +18,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     agent = json.loads((out / "work" / "agent-tailgating-maxent" / "agent.json").read_text())
     assert agent["hyperparameters"]["gamma"] == 0.9 and agent["demo_transitions"] > 0
     assert 0 < agent["reward_scale"] < 0.1  # the Huber factor (1 - gamma) / (2 m)
-    assert agent["crash_risk"] == 0.2 and agent["crash_reward"] <= agent["crash_reward_learned"]
+    assert agent["crash_risk"] == 0.2 and agent["crash_reward_learned"] < 0
     for name in ("report.md", "results.json", "weights.png", "style_metrics.png", "training_curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
@@ -44,6 +44,15 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     same = RunConfig.quick(workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True,
                           rl_crash_risk=0.2)
     check_agent_reuse(work / "agent-tailgating-maxent", same, load_reward(rpath), rpath)
+    import shutil
+
+    old = shutil.copytree(work / "agent-tailgating-maxent", tmp_path / "old-agent")  # recorded before the crash rule
+    meta = json.loads((old / "agent.json").read_text())
+    del meta["crash_rule"]
+    (old / "agent.json").write_text(json.dumps(meta))
+    with pytest.raises(StageMismatch, match=r"crash_rule=\"risk over the demos, capped at the reward's crash_reward\", "
+                                            r"this run asks for 'risk over the demos'"):
+        check_agent_reuse(old, same, load_reward(rpath), rpath)
     assert json.loads(rpath.with_suffix(".json").read_text())["run_learn_config"] == json.loads(json.dumps(learn_settings(same, "maxent")))
     with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"
                                             r".*crash_risk=0.2, this run asks for None"):
