@@ -357,7 +357,8 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
-    the demos, the crash risk and the rule that set the crash value from it, and that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
+    the demos, the crash risk and the rule that set the crash value from it, and that the agent's copy of the
+    reward is the run's ``reward_file`` byte for byte.
     """
     from irl_gym.agents import (CRASH_RULE, CRASH_RULE_CAPPED, read_agent, resolve_reward_scale, resolve_terminal,
                                 rollout_per_env, sb3_hyperparameters)

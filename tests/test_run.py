@@ -18,7 +18,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     agent = json.loads((out / "work" / "agent-tailgating-maxent" / "agent.json").read_text())
     assert agent["hyperparameters"]["gamma"] == 0.9 and agent["demo_transitions"] > 0
     assert 0 < agent["reward_scale"] < 0.1  # the Huber factor (1 - gamma) / (2 m)
-    assert agent["crash_risk"] == 0.2 and agent["crash_reward_learned"] < 0
+    assert agent["crash_risk"] == 0.2 and agent["crash_reward_learned"] < 0 and agent["crash_rule"] == "risk over the demos"
     for name in ("report.md", "results.json", "weights.png", "style_metrics.png", "training_curves.png"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
