@@ -221,6 +221,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                     "style": style, "agent": label, "nearest_expert": near, "correct": near == style,
                     "distance_to_own_expert": dist[style], "distances": dist, "collision_rate": m.mean["collision_rate"],
                     "key_metric_rel_error": _key_metric_error(style, m, expert_metrics[style]),
+                    "key_metric_rel_diff_ci95": {k: [x if x == x else None for x in v] for k, v in
+                                                 key_metric_rel_diff_ci95(style, m, expert_metrics[style]).items()},
                     "env_return": ev[f"{style}/{label}"]["env_return"][0],
                 }
         block = {"experts": metrics_to_json(expert_metrics),
@@ -407,4 +409,33 @@ def _key_metric_error(style: str, m, expert) -> dict[str, float]:
     for k in KEY_METRICS[style]:
         e = float(expert.mean[k])
         out[k] = abs(float(m.mean[k]) - e) / abs(e) if abs(e) > 1e-9 else float("inf")
+    return out
+
+
+def key_metric_rel_diff_ci95(style: str, m, expert, n_boot: int = 2000, seed: int = 0) -> dict[str, tuple[float, float]]:
+    """95 % bootstrap interval of the signed relative difference ``(agent − expert) / |expert|`` of each key metric.
+
+    Paired over seeds: the agent and the expert were evaluated from the same reset seeds (``seed, seed+1, ...``),
+    so one resample draws the same seeds for both (the first ``min`` of their episode counts). The percentile
+    interval of ``n_boot`` resamples, from a seeded generator: a seeded run gives the same interval. It says whether
+    a key metric's error is larger than the evaluation's resolution: with 20 episodes the expert's own clearance
+    interval spans about ±25 % of its mean. ``(nan, nan)`` when the expert's mean is 0 in a resample or a metric
+    has no value.
+    """
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k in KEY_METRICS[style]:
+        a, e = np.asarray(m.per_episode[k], float), np.asarray(expert.per_episode[k], float)
+        n = min(len(a), len(e))
+        if n == 0:
+            out[k] = (float("nan"), float("nan"))
+            continue
+        idx = rng.integers(0, n, size=(n_boot, n))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ea, ee = np.nanmean(a[:n][idx], axis=1), np.nanmean(e[:n][idx], axis=1)
+            d = (ea - ee) / np.abs(ee)
+        d = d[np.isfinite(d)]
+        out[k] = (float(np.percentile(d, 2.5)), float(np.percentile(d, 97.5))) if len(d) else (float("nan"), float("nan"))
     return out

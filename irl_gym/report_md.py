@@ -10,13 +10,24 @@ def _fmt(x: float, d: int = 2) -> str:
     return f"{x:.{d}f}"
 
 
+def _pct(x: float | None) -> str:
+    """``+3``, ``−40`` (per cent, signed), ``?`` for no value."""
+    if x is None or x != x:
+        return "?"
+    v = round(100 * x)
+    return f"+{v}" if v > 0 else ("0" if v == 0 else f"−{-v}")
+
+
 def nearest_table(table: dict[str, dict]) -> str:
     """Markdown: one row per agent — nearest expert, distance to its own, key-metric error, collisions."""
-    rows = ["| agent | nearest expert | own-style distance | distances (agg / eva / tail) | key metric rel. error | collision rate |",
+    rows = ["| agent | nearest expert | own-style distance | distances (agg / eva / tail) "
+            "| key metric rel. error [signed 95 % CI, paired over seeds] | collision rate |",
             "|---|---|---:|---|---|---:|"]
     for name, r in table.items():
         d = r["distances"]
-        key = ", ".join(f"{k} {100 * v:.0f} %" for k, v in r["key_metric_rel_error"].items())
+        ci = r.get("key_metric_rel_diff_ci95", {})
+        key = ", ".join(f"{k} {100 * v:.0f} %" + (f" [{_pct(ci[k][0])}, {_pct(ci[k][1])}]" if k in ci else "")
+                        for k, v in r["key_metric_rel_error"].items())
         mark = "✓" if r["correct"] else "✗"
         rows.append(f"| {name} | {r['nearest_expert']} {mark} | {_fmt(r['distance_to_own_expert'])} | "
                     f"{_fmt(d['aggressive'])} / {_fmt(d['evasive'])} / {_fmt(d['tailgating'])} | {key} | {_fmt(r['collision_rate'])} |")

@@ -27,11 +27,13 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     for row in table.values():
         assert set(row["distances"]) == {"aggressive", "evasive", "tailgating"}
         assert row["nearest_expert"] in row["distances"]
+        for k, (lo, hi) in row["key_metric_rel_diff_ci95"].items():  # the key metrics, each with its interval
+            assert k in row["key_metric_rel_error"] and (lo is None or lo <= hi)
     assert set(results["shift"]) == {"dense traffic (vehicles_density 1.5)", "4 lanes"}
     gifs = sorted(p.name for p in (out / "gifs").iterdir())
     assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent.gif", "tailgating-planner-maxent.gif"]
     report = (out / "report.md").read_text()
-    assert "nearest expert" in report and "tailgating/irl-maxent" in report
+    assert "nearest expert" in report and "tailgating/irl-maxent" in report and "signed 95 % CI, paired over seeds" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer; crash risk 0.2)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
 
@@ -97,3 +99,31 @@ def test_training_curves_without_rl_evaluations(tmp_path):
         path = plot_training_curves({"tailgating/maxent": [{"objective": [3.0, 2.0, 1.5]}]}, {"tailgating/irl-maxent": []},
                                     tmp_path / "curves.png")
     assert path.stat().st_size > 0
+
+
+def test_key_metric_rel_diff_ci95_is_paired_and_seeded():
+    import numpy as np
+    from types import SimpleNamespace
+
+    from irl_gym.pipeline import key_metric_rel_diff_ci95
+
+    rng = np.random.default_rng(3)
+    e = rng.uniform(5, 30, 20)  # per-episode clearances, spread as the evasive expert's
+    expert = SimpleNamespace(per_episode={"mean_clearance_m": e})
+    # an agent 10 % above the expert on every seed: paired, the interval is that 10 % exactly, however spread
+    lo, hi = key_metric_rel_diff_ci95("evasive", SimpleNamespace(per_episode={"mean_clearance_m": 1.1 * e}), expert)["mean_clearance_m"]
+    assert lo == pytest.approx(0.1) and hi == pytest.approx(0.1)
+    # a noisy agent: the interval holds its observed difference and the same seed gives the same interval
+    a = e * rng.uniform(0.6, 1.2, 20)
+    agent = SimpleNamespace(per_episode={"mean_clearance_m": a})
+    ci = key_metric_rel_diff_ci95("evasive", agent, expert)["mean_clearance_m"]
+    assert ci[0] < (a.mean() - e.mean()) / e.mean() < ci[1]
+    assert key_metric_rel_diff_ci95("evasive", agent, expert) == {"mean_clearance_m": ci}
+    assert key_metric_rel_diff_ci95("evasive", agent, expert, seed=1) != {"mean_clearance_m": ci}
+    # only the seeds both were evaluated on: an expert evaluated on 10 more seeds is cut to the agent's 20
+    longer = SimpleNamespace(per_episode={"mean_clearance_m": np.concatenate([e, np.full(10, 1e3)])})
+    assert key_metric_rel_diff_ci95("evasive", agent, longer) == {"mean_clearance_m": ci}
+    # both of the aggressive style's key metrics
+    two = {"speed_kph": e, "lane_changes_per_min": e}
+    assert set(key_metric_rel_diff_ci95("aggressive", SimpleNamespace(per_episode=two), SimpleNamespace(per_episode=two))) == \
+        {"speed_kph", "lane_changes_per_min"}
