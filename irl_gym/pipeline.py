@@ -415,12 +415,12 @@ def _key_metric_error(style: str, m, expert) -> dict[str, float]:
 def key_metric_rel_diff_ci95(style: str, m, expert, n_boot: int = 2000, seed: int = 0) -> dict[str, tuple[float, float]]:
     """95 % bootstrap interval of the signed relative difference ``(agent − expert) / |expert|`` of each key metric.
 
-    Paired over seeds: the agent and the expert were evaluated from the same reset seeds (``seed, seed+1, ...``),
-    so one resample draws the same seeds for both (the first ``min`` of their episode counts). The percentile
-    interval of ``n_boot`` resamples, from a seeded generator: a seeded run gives the same interval. It says whether
-    a key metric's error is larger than the evaluation's resolution: with 20 episodes the expert's own clearance
-    interval spans about ±25 % of its mean. ``(nan, nan)`` when the expert's mean is 0 in a resample or a metric
-    has no value.
+    Paired over reset seeds: the agent and the expert were evaluated from the same reset seeds (the run's
+    ``eval_seed, eval_seed+1, ...``), so one resample draws the same episodes for both (the first ``min`` of their
+    episode counts). The percentile interval of ``n_boot`` resamples from a generator seeded with ``seed``: a rerun
+    gives the same interval. It says whether a key metric's error is larger than the evaluation's resolution (over
+    20 episodes the evasive expert's own mean clearance has a 95 % interval of about ±25 %). Resamples in which the
+    expert's mean is 0 are dropped; ``(nan, nan)`` when none is left or a metric has no episodes.
     """
     import numpy as np
 
