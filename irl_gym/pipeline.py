@@ -89,7 +89,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     from irl_gym import demos as demos_mod
     from irl_gym.agents import TrainConfig, evaluate_agent, load_policy, save_bc_agent, train_agent
     from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.evaluation import metrics_to_json
+    from irl_gym.evaluation import _none_if_nan, metrics_to_json
     from irl_gym.highway.recording import record_style
     from irl_gym.report import write_gif
     from irl_gym.rewards import load_reward
@@ -221,7 +221,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                     "style": style, "agent": label, "nearest_expert": near, "correct": near == style,
                     "distance_to_own_expert": dist[style], "distances": dist, "collision_rate": m.mean["collision_rate"],
                     "key_metric_rel_error": _key_metric_error(style, m, expert_metrics[style]),
-                    "key_metric_rel_diff_ci95": {k: [x if x == x else None for x in v] for k, v in
+                    "key_metric_rel_diff_ci95": {k: [_none_if_nan(x) for x in v] for k, v in
                                                  key_metric_rel_diff_ci95(style, m, expert_metrics[style]).items()},
                     "env_return": ev[f"{style}/{label}"]["env_return"][0],
                 }

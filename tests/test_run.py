@@ -28,7 +28,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
         assert set(row["distances"]) == {"aggressive", "evasive", "tailgating"}
         assert row["nearest_expert"] in row["distances"]
         for k, (lo, hi) in row["key_metric_rel_diff_ci95"].items():  # the key metrics, each with its interval
-            assert k in row["key_metric_rel_error"] and (lo is None or lo <= hi)
+            assert k in row["key_metric_rel_error"] and lo is not None and lo <= hi
     assert set(results["shift"]) == {"dense traffic (vehicles_density 1.5)", "4 lanes"}
     gifs = sorted(p.name for p in (out / "gifs").iterdir())
     assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent.gif", "tailgating-planner-maxent.gif"]
