@@ -1,7 +1,8 @@
 """Agents on highway-env: SB3 agents trained on a learned reward, BC policies and scripted experts,
 behind one "agent directory" format so ``irl-gym evaluate`` treats them alike.
 
-An agent directory holds ``agent.json`` (``{"kind": "sb3"|"bc"|"expert", "env_config": ..., ...}``) and
+An agent directory holds ``agent.json`` (``{"kind": "sb3"|"bc"|"expert", "env_config": ..., "observation": ...,
+...}``; ``observation`` is the full observation config the policy was trained on, see :func:`agent_env_config`) and
 the kind's files (``model.zip`` for SB3, ``policy.npz`` for BC, ``reward.npz`` — the reward an SB3 agent was
 trained on). A scripted expert can also be named directly as ``expert:STYLE``.
 
@@ -90,6 +91,35 @@ def load_policy(agent: str | os.PathLike):
 
     cls = {"dqn": DQN, "ppo": PPO}[meta["algo"]]
     return cls.load(path / meta.get("model", "model.zip"), device="cpu")
+
+
+def agent_observation(meta: dict) -> dict | None:
+    """The observation config an agent was trained on (``None`` for a scripted expert, which reads the state).
+
+    ``agent.json``'s ``"observation"``; agents saved before it was recorded saw
+    :data:`irl_gym.highway.env.LEGACY_OBSERVATION` with their own ``env_config``'s observation merged in.
+    """
+    from irl_gym.highway.env import LEGACY_OBSERVATION, _merge
+
+    if meta.get("kind") == "expert":
+        return None
+    if meta.get("observation") is not None:
+        return meta["observation"]
+    return _merge(LEGACY_OBSERVATION, (meta.get("env_config") or {}).get("observation") or {})
+
+
+def agent_env_config(agent_or_meta, env_config: dict | None = None, *, use_agent_config: bool = True) -> dict:
+    """The full highway config to run an agent in: its own ``env_config`` (unless ``use_agent_config`` is
+    false), ``env_config`` merged on top, and the observation it was trained on (:func:`agent_observation`)
+    unless ``env_config`` sets one itself. Traffic may change between evaluations; what the policy sees may not."""
+    from irl_gym.highway.env import _merge, highway_config
+
+    meta = agent_or_meta if isinstance(agent_or_meta, dict) else read_agent(agent_or_meta)
+    cfg = _merge(highway_config(meta.get("env_config") if use_agent_config else None), env_config or {})
+    obs = agent_observation(meta)
+    if obs is not None and "observation" not in (env_config or {}):
+        cfg["observation"] = obs
+    return cfg
 
 
 def horizon_of(env_config: dict | None) -> int:
@@ -205,6 +235,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
 
+    from irl_gym.highway.env import observation_config
     from irl_gym.rewards import load_reward
     from irl_gym.training import StyleEvalCallback
 
@@ -275,7 +306,8 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         shutil.copyfile(reward_file, out / "reward.npz")
     _write_json(out / AGENT_FILE, {
         "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
-        "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed, "terminal": terminal, "hyperparameters": hyper,
+        "observation": observation_config(cfg.env_config), "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
+        "terminal": terminal, "hyperparameters": hyper,
         "net_arch": list(cfg.net_arch),
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
@@ -430,6 +462,10 @@ def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, ho
         for ep in demos:
             if ep.seed is None:
                 raise ValueError(f"demo episode {ep.id} has no reset seed: it cannot be replayed")
+            if np.shape(ep.observations)[1:] != env.observation_space.shape:
+                raise ValueError(f"demo episode {ep.id}: observations of shape {np.shape(ep.observations)[1:]}, the training "
+                                 f"env's are {env.observation_space.shape}; train with the demos' observation config "
+                                 f"(--env-config '{{\"observation\": ...}}') or record the demos again")
             obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
             for t, a in enumerate(np.asarray(ep.actions).astype(int).ravel()):
                 if not np.allclose(obs, ep.observations[t], atol=1e-5):
@@ -465,11 +501,16 @@ def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:
     return n
 
 
-def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None) -> pathlib.Path:
-    """Write a BC policy as an agent directory."""
+def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None, observation: dict | None = None) -> pathlib.Path:
+    """Write a BC policy as an agent directory; ``observation``: the observation config of the demos it was
+    cloned from (default: ``env_config``'s, see :func:`irl_gym.highway.env.observation_config`)."""
+    from irl_gym.highway.env import observation_config
+
     out = pathlib.Path(out)
     policy.save(out)
-    _write_json(out / AGENT_FILE, {"kind": "bc", "env_config": env_config, "best_epoch": policy.history.best_epoch})
+    _write_json(out / AGENT_FILE, {"kind": "bc", "env_config": env_config,
+                                   "observation": observation or observation_config(env_config),
+                                   "best_epoch": policy.history.best_epoch})
     return out
 
 
@@ -484,13 +525,18 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
     from irl_gym.evaluation import style_metrics
     from irl_gym.features import make_feature_map
     from irl_gym.features.highway import HighwayMeasurements
-    from irl_gym.highway.env import _merge, highway_config, make_highway_env
+    from irl_gym.highway.env import make_highway_env
 
     meta = read_agent(agent)
-    base = meta.get("env_config") if use_agent_config else None
-    cfg = _merge(highway_config(base or {}), env_config or {})
+    cfg = agent_env_config(meta, env_config, use_agent_config=use_agent_config)
     policy = load_policy(agent)
     env = make_highway_env(cfg)
+    space = getattr(policy, "observation_space", None)
+    if getattr(space, "shape", None) is not None and space.shape != env.observation_space.shape:
+        env.close()
+        raise ValueError(f"agent {str(agent)!r} takes observations of shape {space.shape}, but its env config's observation "
+                         f"{cfg['observation']} gives {env.observation_space.shape}: set \"observation\" in its "
+                         f"{AGENT_FILE} (or in --env-config) to the one it was trained on")
     seeds = list(range(seed, seed + episodes))
     reward = None
     if meta["kind"] == "sb3" and meta.get("reward"):

@@ -256,11 +256,11 @@ def bc(
     from irl_gym import demos
     from irl_gym.agents import save_bc_agent
     from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.trajectory.learn import env_config_of
+    from irl_gym.trajectory.learn import env_config_of, observation_of
 
     d = demos.load(demos_dir)
     policy = train_bc(d, BCConfig(max_epochs=epochs, patience=patience, val_fraction=val_fraction, seed=seed), progress=True)
-    save_bc_agent(policy, out, env_config_of(d))
+    save_bc_agent(policy, out, env_config_of(d), observation_of(d))
     h = policy.history
     acc = h.val_accuracy[h.best_epoch] if h.val_accuracy else float("nan")
     console.print(f"[green]BC[/] best epoch {h.best_epoch} of {len(h.val_loss)}: held-out loss {h.val_loss[h.best_epoch]:.4f}, accuracy {acc:.3f} -> {out}")
@@ -327,6 +327,7 @@ def run(
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: the reward's crash_reward (q = 1/2)."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
+    rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
     from irl_gym.pipeline import STYLES, RunConfig, StageMismatch, run as run_pipeline
@@ -335,7 +336,7 @@ def run(
         raise typer.BadParameter("choose one of --quick and --full")
     styles = STYLES if style == StyleOrAll.all else (style.value,)
     algos = ("maxent", "mmp") if algo == AlgoOrAll.all else (algo.value,)
-    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner)
+    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds)
     if rl_steps is not None:
         kw["rl_steps"] = rl_steps
     if rl_algo is not None:
@@ -356,10 +357,11 @@ def run(
     except StageMismatch as e:
         raise typer.BadParameter(str(e), param_hint="--out") from None
     t = Table(title="held-out seeds, default traffic: nearest expert")
-    for col in ("agent", "nearest expert", "own-style distance", "collision rate"):
+    for col in ("agent", "nearest expert", "own-style distance", "collision rate", "bar"):
         t.add_column(col)
     for name, r in results["styles"]["table"].items():
-        t.add_row(name, r["nearest_expert"] + (" ✓" if r["correct"] else " ✗"), f"{r['distance_to_own_expert']:.2f}", f"{r['collision_rate']:.2f}")
+        t.add_row(name, r["nearest_expert"] + (" ✓" if r["correct"] else " ✗"), f"{r['distance_to_own_expert']:.2f}",
+                  f"{r['collision_rate']:.2f}", "✓" if r["meets_bar"] else "✗")
     console.print(t)
     console.print(f"[green]report[/] {out / 'report.md'} ({results['timings_s']['total']:.0f} s)")
 

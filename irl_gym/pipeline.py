@@ -51,6 +51,7 @@ class RunConfig:
     rl_hyperparameters: dict | None = None  # TrainConfig.hyperparameters (SB3 arguments over highway-env's reference)
     rl_demos: bool = False  # prefill the DQN replay buffer with the style's demos (TrainConfig.demos)
     rl_crash_risk: float | None = None  # TrainConfig.crash_risk, the crash value set from the style's demos
+    rl_seeds: int = 1  # SB3 agents per learned reward, seeds seed, seed+1, ... (see agent_label)
     n_envs: int = 2
     eval_episodes: int = 10
     shift_episodes: int = 5
@@ -87,13 +88,13 @@ def _json_default(o):
 def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bool = True, log=print) -> dict:
     """Run the pipeline into ``out``; returns the results dict (also written to ``out/results.json``)."""
     from irl_gym import demos as demos_mod
-    from irl_gym.agents import TrainConfig, evaluate_agent, load_policy, save_bc_agent, train_agent
+    from irl_gym.agents import TrainConfig, agent_env_config, evaluate_agent, load_policy, save_bc_agent, train_agent
     from irl_gym.bc import BCConfig, train_bc
     from irl_gym.evaluation import _none_if_nan, metrics_to_json
     from irl_gym.highway.recording import record_style
     from irl_gym.report import write_gif
     from irl_gym.rewards import load_reward
-    from irl_gym.trajectory.learn import LearnConfig, learn
+    from irl_gym.trajectory.learn import LearnConfig, learn, observation_of
     from irl_gym.trajectory.rollout import default_cache_dir
 
     cfg = config or RunConfig()
@@ -149,24 +150,26 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             rewards[f"{style}/{algo}"] = reward
             tick("learn", t0)
             t0 = time.perf_counter()
-            adir = work / f"agent-{style}-{algo}"
-            if (adir / "agent.json").is_file():
-                if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
-                    check_agent_reuse(adir, cfg, reward, rpath)
-            else:
-                log(f"[{style}] training {cfg.rl_algo} on the {algo} reward for {cfg.rl_steps} steps")
-                train_agent(rpath, adir, TrainConfig(
-                    algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=cfg.seed,
-                    eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0,
-                    reward_scale=rl_reward_scale(cfg), hyperparameters=cfg.rl_hyperparameters,
-                    demos=d if cfg.rl_demos or cfg.rl_crash_risk is not None else None, demo_prefill=cfg.rl_demos,
-                    crash_risk=cfg.rl_crash_risk), progress=progress)
-            agents[style][f"irl-{algo}"] = adir
+            for rl_seed in rl_seeds_of(cfg):
+                label = agent_label(algo, rl_seed, cfg)
+                adir = work / f"agent-{style}-{label.removeprefix('irl-')}"
+                if (adir / "agent.json").is_file():
+                    if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
+                        check_agent_reuse(adir, cfg, reward, rpath, seed=rl_seed)
+                else:
+                    log(f"[{style}] training {cfg.rl_algo} (seed {rl_seed}) on the {algo} reward for {cfg.rl_steps} steps")
+                    train_agent(rpath, adir, TrainConfig(
+                        algo=cfg.rl_algo, steps=cfg.rl_steps, n_envs=cfg.n_envs, env_config=cfg.env_config, seed=rl_seed,
+                        eval_every=cfg.rl_eval_every or max(cfg.rl_steps // 4, 1), checkpoint_every=0,
+                        reward_scale=rl_reward_scale(cfg), hyperparameters=cfg.rl_hyperparameters,
+                        demos=d if cfg.rl_demos or cfg.rl_crash_risk is not None else None, demo_prefill=cfg.rl_demos,
+                        crash_risk=cfg.rl_crash_risk), progress=progress)
+                agents[style][label] = adir
             tick("train", t0)
         t0 = time.perf_counter()
         log(f"[{style}] behaviour cloning")
         if not (work / f"bc-{style}" / "agent.json").is_file():
-            save_bc_agent(train_bc(d, BCConfig(seed=cfg.seed)), work / f"bc-{style}", cfg.env_config)
+            save_bc_agent(train_bc(d, BCConfig(seed=cfg.seed)), work / f"bc-{style}", cfg.env_config, observation_of(d))
         agents[style]["bc"] = work / f"bc-{style}"
         tick("bc", t0)
 
@@ -225,8 +228,10 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                                                  key_metric_rel_diff_ci95(style, m, expert_metrics[style]).items()},
                     "env_return": ev[f"{style}/{label}"]["env_return"][0],
                 }
+                table[f"{style}/{label}"]["meets_bar"] = meets_bar(table[f"{style}/{label}"])
         block = {"experts": metrics_to_json(expert_metrics),
-                 "agents": {k: metrics_to_json(ev[k]["metrics"]) for k in table}, "table": table}
+                 "agents": {k: metrics_to_json(ev[k]["metrics"]) for k in table}, "table": table,
+                 "seeds": seed_summary(table, cfg)}
         if cname == "default":
             results["styles"] = block
         else:
@@ -258,10 +263,10 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
 
                     acts = plan_actions(rewards[f"{style}/{label.split('-', 1)[1]}"], [cfg.eval_seed], env_config=cfg.env_config,
                                         horizon=horizon_of(cfg.env_config), beam=cfg.planner_beam, reserve=cfg.planner_reserve)[0]
-                    policy = _OpenLoop(acts)
-                else:
-                    policy = load_policy(adir)
-                gifs[f"{style}/{label}"] = str(write_gif(policy, cfg.eval_seed, cfg.env_config, out / "gifs" / f"{style}-{label}.gif"))
+                    policy, ecfg = _OpenLoop(acts), cfg.env_config
+                else:  # the traffic of the run, the observation the agent was trained on
+                    policy, ecfg = load_policy(adir), agent_env_config(adir, cfg.env_config, use_agent_config=False)
+                gifs[f"{style}/{label}"] = str(write_gif(policy, cfg.eval_seed, ecfg, out / "gifs" / f"{style}-{label}.gif"))
     tick("report", t0)
     timings["total"] = time.perf_counter() - t_start
     results |= {"weights": weights, "gifs": gifs, "timings_s": timings}
@@ -324,16 +329,25 @@ def check_reuse(path: pathlib.Path, expected: dict, recorded: dict) -> None:
 
 
 def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
-    """Check every finished stage in ``work`` against ``cfg`` (:func:`check_reuse`): the demos' episode count,
-    each reward's learner settings (rewards from before runs recorded them are taken as they are) and each
-    SB3 agent (:func:`check_agent_reuse`). Raises :class:`StageMismatch` on the first difference."""
+    """Check every finished stage in ``work`` against ``cfg`` (:func:`check_reuse`): the demos' episode count
+    and observation, each BC policy's observation, each reward's learner settings (rewards from before runs
+    recorded them are taken as they are) and each SB3 agent (:func:`check_agent_reuse`). Raises
+    :class:`StageMismatch` on the first difference."""
     from irl_gym import demos as demos_mod
+    from irl_gym.agents import agent_observation, read_agent
+    from irl_gym.highway.env import canonical_observation as canon, observation_config
     from irl_gym.rewards import load_reward
+    from irl_gym.trajectory.learn import observation_of
 
+    obs = canon(observation_config(cfg.env_config))  # what this run's demos and agents see
     for style in cfg.styles:
         ds = work / f"demos-{style}"
         if ds.exists():
-            check_reuse(ds, {"episodes": cfg.demos}, {"episodes": len(demos_mod.load(ds))})
+            d = demos_mod.load(ds)
+            check_reuse(ds, {"episodes": cfg.demos, "observation": obs}, {"episodes": len(d), "observation": canon(observation_of(d))})
+        bc = work / f"bc-{style}"
+        if (bc / "agent.json").is_file():
+            check_reuse(bc, {"observation": obs}, {"observation": canon(agent_observation(read_agent(bc)))})
         for algo in cfg.algos:
             rpath = work / f"reward-{style}-{algo}.npz"
             if not rpath.is_file():
@@ -344,32 +358,46 @@ def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
             rec = json.loads(rep.read_text()).get("run_learn_config")
             if rec is not None:
                 check_reuse(rpath, learn_settings(cfg, algo), rec)
-            adir = work / f"agent-{style}-{algo}"
-            if (adir / "agent.json").is_file():
-                check_agent_reuse(adir, cfg, load_reward(rpath), rpath)
+            for rl_seed in rl_seeds_of(cfg):
+                adir = work / f"agent-{style}-{agent_label(algo, rl_seed, cfg).removeprefix('irl-')}"
+                if (adir / "agent.json").is_file():
+                    check_agent_reuse(adir, cfg, load_reward(rpath), rpath, seed=rl_seed)
 
 
 def _norm(v):
     return json.loads(json.dumps(v)) if v is not None else None  # tuples vs lists, as stored in JSON
 
 
-def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: pathlib.Path) -> None:
-    """Check that the SB3 agent in ``adir`` was trained with this run's settings (see :func:`check_reuse`).
+def _traffic(env_config: dict | None) -> dict:
+    """The highway config an env config resolves to, less the observation (compared on its own): configs
+    spelled otherwise that make the same env compare equal."""
+    from irl_gym.highway.env import highway_config
 
-    Compared: the algorithm, steps, envs, seed, env config, SB3 hyper-parameters (highway-env's reference with
+    return {k: v for k, v in highway_config(env_config).items() if k != "observation"}
+
+
+def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: pathlib.Path, *, seed: int | None = None) -> None:
+    """Check that the SB3 agent in ``adir`` was trained with this run's settings (see :func:`check_reuse`);
+    ``seed``: the SB3 seed it should have (default: the run's ``seed``; see :func:`rl_seeds_of`).
+
+    Compared: the algorithm, steps, envs, seed, env config (as resolved: spelled otherwise, the same env
+    passes), the observation the policy sees, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
     the demos, the crash risk and the rule that set the crash value from it, and that the agent's copy of the
     reward is the run's ``reward_file`` byte for byte.
     """
-    from irl_gym.agents import (CRASH_RULE, CRASH_RULE_CAPPED, read_agent, resolve_reward_scale, resolve_terminal,
-                                rollout_per_env, sb3_hyperparameters)
+    from irl_gym.agents import (CRASH_RULE, CRASH_RULE_CAPPED, agent_observation, read_agent, resolve_reward_scale,
+                                resolve_terminal, rollout_per_env, sb3_hyperparameters)
+    from irl_gym.highway.env import canonical_observation, observation_config
 
     rec = read_agent(adir)
     hyper = rollout_per_env(cfg.rl_algo, sb3_hyperparameters(cfg.rl_algo, cfg.rl_hyperparameters), cfg.n_envs)
-    expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
-                "env_config": cfg.env_config, "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": cfg.rl_crash_risk}
-    recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0)
+    expected = {"algo": cfg.rl_algo, "steps": cfg.rl_steps, "n_envs": cfg.n_envs, "seed": cfg.seed if seed is None else seed,
+                "env_config": _traffic(cfg.env_config), "observation": canonical_observation(observation_config(cfg.env_config)),
+                "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": cfg.rl_crash_risk}
+    recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")),
+                    observation=canonical_observation(agent_observation(rec)))
     if cfg.rl_crash_risk is not None:  # how the crash risk set the crash value
         expected["crash_rule"] = CRASH_RULE
         recorded["crash_rule"] = rec.get("crash_rule", CRASH_RULE_CAPPED if rec.get("crash_risk") is not None else None)
@@ -401,6 +429,52 @@ def _evaluate_job(job: tuple) -> dict:
 
 
 KEY_METRICS = {"tailgating": ("time_behind",), "aggressive": ("speed_kph", "lane_changes_per_min"), "evasive": ("mean_clearance_m",)}
+
+
+KEY_METRIC_TOLERANCE = 0.20
+"""The flagship bar (issue #6): each key metric within 20 % of the own expert's (see :func:`meets_bar`)."""
+MAX_COLLISION_RATE = 0.10
+"""The flagship bar's highest collision rate (crashed episodes per episode)."""
+
+
+def meets_bar(row: dict) -> bool:
+    """Whether a table row meets the flagship bar: nearest its own expert, every key metric within
+    :data:`KEY_METRIC_TOLERANCE` of the expert's, collision rate ≤ :data:`MAX_COLLISION_RATE`."""
+    return bool(row["correct"] and all(e <= KEY_METRIC_TOLERANCE for e in row["key_metric_rel_error"].values())
+                and row["collision_rate"] <= MAX_COLLISION_RATE)
+
+
+def rl_seeds_of(cfg: RunConfig) -> list[int]:
+    """The SB3 seeds of a run: ``seed, seed + 1, ..., seed + rl_seeds - 1``."""
+    if cfg.rl_seeds < 1:
+        raise ValueError(f"rl_seeds must be ≥ 1, got {cfg.rl_seeds}")
+    return [cfg.seed + k for k in range(cfg.rl_seeds)]
+
+
+def agent_label(algo: str, rl_seed: int, cfg: RunConfig) -> str:
+    """The table label of the SB3 agent on ``algo``'s reward at ``rl_seed``: ``irl-ALGO`` for the run's own
+    seed (its work folder ``agent-STYLE-ALGO``, as in a one-seed run), ``irl-ALGO-seedN`` for the others."""
+    return f"irl-{algo}" if rl_seed == cfg.seed else f"irl-{algo}-seed{rl_seed}"
+
+
+def seed_summary(table: dict[str, dict], cfg: RunConfig) -> dict[str, dict]:
+    """Per ``STYLE/irl-ALGO``, over the run's SB3 seeds: how many are nearest their own expert and meet the bar,
+    and the own-style distance's mean, min and max. Empty for a one-seed run."""
+    if cfg.rl_seeds < 2:
+        return {}
+    out = {}
+    for style in cfg.styles:
+        for algo in cfg.algos:
+            rows = [table[f"{style}/{agent_label(algo, s, cfg)}"] for s in rl_seeds_of(cfg)
+                    if f"{style}/{agent_label(algo, s, cfg)}" in table]
+            if not rows:
+                continue
+            d = [r["distance_to_own_expert"] for r in rows]
+            out[f"{style}/irl-{algo}"] = {"seeds": rl_seeds_of(cfg)[:len(rows)], "n": len(rows),
+                                         "nearest_own": sum(r["correct"] for r in rows),
+                                         "meets_bar": sum(r["meets_bar"] for r in rows),
+                                         "distance_mean": sum(d) / len(d), "distance_min": min(d), "distance_max": max(d)}
+    return out
 
 
 def _key_metric_error(style: str, m, expert) -> dict[str, float]:

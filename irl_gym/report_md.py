@@ -21,8 +21,8 @@ def _pct(x: float | None) -> str:
 def nearest_table(table: dict[str, dict]) -> str:
     """Markdown: one row per agent — nearest expert, distance to its own, key-metric error, collisions."""
     rows = ["| agent | nearest expert | own-style distance | distances (agg / eva / tail) "
-            "| key metric rel. error [signed 95 % CI, paired over seeds] | collision rate |",
-            "|---|---|---:|---|---|---:|"]
+            "| key metric rel. error [signed 95 % CI, paired over seeds] | collision rate | bar |",
+            "|---|---|---:|---|---|---:|---|"]
     for name, r in table.items():
         d = r["distances"]
         ci = r.get("key_metric_rel_diff_ci95", {})
@@ -30,7 +30,18 @@ def nearest_table(table: dict[str, dict]) -> str:
                         for k, v in r["key_metric_rel_error"].items())
         mark = "✓" if r["correct"] else "✗"
         rows.append(f"| {name} | {r['nearest_expert']} {mark} | {_fmt(r['distance_to_own_expert'])} | "
-                    f"{_fmt(d['aggressive'])} / {_fmt(d['evasive'])} / {_fmt(d['tailgating'])} | {key} | {_fmt(r['collision_rate'])} |")
+                    f"{_fmt(d['aggressive'])} / {_fmt(d['evasive'])} / {_fmt(d['tailgating'])} | {key} | {_fmt(r['collision_rate'])} | "
+                    f"{'✓' if r.get('meets_bar') else '✗'} |")
+    return "\n".join(rows)
+
+
+def seeds_table(seeds: dict[str, dict]) -> str:
+    """Markdown: one row per ``STYLE/irl-ALGO`` of a run with several SB3 seeds."""
+    rows = ["| agent | SB3 seeds | nearest own expert | meet the bar | own-style distance mean [min, max] |",
+            "|---|---|---:|---:|---|"]
+    for name, r in seeds.items():
+        rows.append(f"| {name} | {', '.join(map(str, r['seeds']))} | {r['nearest_own']}/{r['n']} | {r['meets_bar']}/{r['n']} | "
+                    f"{_fmt(r['distance_mean'])} [{_fmt(r['distance_min'])}, {_fmt(r['distance_max'])}] |")
     return "\n".join(rows)
 
 
@@ -66,10 +77,15 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
         "Distances are normalised style-metric distances (see `irl_gym.comparison`): RMS over the style metrics of",
         "(agent − expert) / (spread of the three experts). An agent reproduces its style when its nearest expert is its own.", "",
+        "The bar (issue #6): nearest its own expert, each key metric within 20 % of the expert's, collision rate ≤ 0.10.", "",
         "## Held-out seeds, default traffic", "", nearest_table(results["styles"]["table"]), "",
     ]
+    if results["styles"].get("seeds"):
+        lines += ["### Across SB3 seeds (default traffic)", "", seeds_table(results["styles"]["seeds"]), ""]
     for cname, block in results["shift"].items():
         lines += [f"## Shift: {cname}", "", nearest_table(block["table"]), ""]
+        if block.get("seeds"):
+            lines += [f"### Across SB3 seeds ({cname})", "", seeds_table(block["seeds"]), ""]
     for cname, ev in evals.items():
         lines += [f"## Style metrics — {cname}", "", metrics_to_markdown({k: v["metrics"] for k, v in ev.items()}), ""]
     lines += ["## Learned reward weights (reward = −cost, per step)", ""]

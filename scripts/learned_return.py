@@ -16,7 +16,7 @@ import json
 
 import numpy as np
 
-from irl_gym.agents import load_policy, read_agent
+from irl_gym.agents import agent_env_config, load_policy
 from irl_gym.evaluation import rollout_episodes
 from irl_gym.features import make_feature_map
 from irl_gym.highway.env import make_highway_env
@@ -39,8 +39,7 @@ def main() -> None:
     print(f"reward {a.reward}, seeds {a.seed}..{a.seed + a.episodes - 1}")
     print(f"| agent | learned return (mean ± sd) | per step | steps | crashes |\n|---|---:|---:|---:|---:|")
     for agent in a.agents:
-        read_agent(agent)  # validates the name
-        env = make_highway_env(cfg)
+        env = make_highway_env(agent_env_config(agent, cfg))  # the observation the agent was trained on
         eps = rollout_episodes(env, load_policy(agent), seeds, features=make_feature_map(reward.feature_map))
         env.close()
         rets = np.array([float(np.sum(reward(e.features))) for e in eps])

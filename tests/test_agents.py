@@ -187,8 +187,42 @@ def test_evaluate_expert_and_bc(tmp_path):
         read_agent("expert:sleepy")
     with pytest.raises(FileNotFoundError, match="agent directory"):
         read_agent(tmp_path)
-    d = demos.Demonstrations(tuple(direct), gym.spaces.Box(-np.inf, np.inf, (5, 5), np.float32), gym.spaces.Discrete(5))
+    d = demos.Demonstrations(tuple(direct), make_highway_env(TINY).observation_space, gym.spaces.Discrete(5))
     pol = train_bc(d, BCConfig(hidden=(16,), max_epochs=3))
     save_bc_agent(pol, tmp_path / "bc", TINY)
     res = evaluate_agent(tmp_path / "bc", episodes=1, seed=100)
     assert res["kind"] == "bc" and json.loads((tmp_path / "bc" / "agent.json").read_text())["env_config"] == TINY
+
+
+def test_agents_keep_the_observation_they_were_trained_on(tmp_path):
+    """An agent runs with the observation recorded in its agent.json whatever traffic it is evaluated in;
+    one saved before the observation was recorded (no "observation" key) gets highway-env's old default."""
+    from irl_gym.agents import agent_env_config
+    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.env import LEGACY_OBSERVATION, OBSERVATION, make_highway_env
+    from irl_gym.highway.experts import StyleExpert
+    from irl_gym import demos
+
+    assert agent_env_config({"kind": "bc", "env_config": None})["observation"] == LEGACY_OBSERVATION
+    assert agent_env_config({"kind": "sb3", "env_config": {"observation": {"vehicles_count": 8}}})["observation"] == \
+        {"type": "Kinematics", "see_behind": False, "vehicles_count": 8}
+    assert agent_env_config({"kind": "expert", "env_config": None})["observation"] == OBSERVATION
+    behind = {"type": "Kinematics", "see_behind": True, "vehicles_count": 7}
+    new = {"kind": "bc", "env_config": TINY, "observation": behind}
+    shifted = agent_env_config(new, {"lanes_count": 4}, use_agent_config=False)
+    assert shifted["observation"] == behind and shifted["lanes_count"] == 4 and "duration" not in shifted
+
+    # a BC policy cloned from 7-row observations evaluates with them, in its own traffic and in another
+    env = make_highway_env({**TINY, "observation": behind})
+    eps = rollout_episodes(env, StyleExpert("tailgating", seed=0), [0, 1])
+    pol = train_bc(demos.Demonstrations(tuple(eps), env.observation_space, env.action_space), BCConfig(hidden=(16,), max_epochs=3))
+    save_bc_agent(pol, tmp_path / "bc", TINY, behind)
+    meta = json.loads((tmp_path / "bc" / "agent.json").read_text())
+    assert meta["observation"] == behind
+    assert evaluate_agent(tmp_path / "bc", episodes=1, seed=100)["metrics"].n_episodes == 1
+    assert evaluate_agent(tmp_path / "bc", episodes=1, seed=100, env_config={"lanes_count": 4},
+                          use_agent_config=False)["metrics"].n_episodes == 1
+    del meta["observation"]  # read as an older agent: 5 rows, and a clear error
+    (tmp_path / "bc" / "agent.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"takes observations of shape \(7, 5\).*gives \(5, 5\)"):
+        evaluate_agent(tmp_path / "bc", episodes=1, seed=100)

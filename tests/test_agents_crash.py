@@ -84,6 +84,9 @@ def test_demo_transitions_relabel_with_the_learned_reward(tiny_demos):
     np.testing.assert_array_equal(tr["timeouts"], tr["dones"])  # time-limit ends: bootstrapped, not terminal
     with pytest.raises(ValueError, match="env config"):
         demo_transitions(tiny_demos, r, {"duration": 6, "vehicles_count": 12}, gamma=0.8, horizon=6, terminal="infeasible")
+    behind = {**TINY, "observation": {"see_behind": True, "vehicles_count": 7}}  # demos recorded with 5 rows
+    with pytest.raises(ValueError, match=r"observations of shape \(5, 5\), the training env's are \(7, 5\)"):
+        demo_transitions(tiny_demos, r, behind, gamma=0.8, horizon=6, terminal="infeasible")
 
 
 def test_prefill_replay_buffer_holds_the_transitions(tiny_demos):

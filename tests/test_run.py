@@ -13,7 +13,8 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     monkeypatch.setenv("IRL_GYM_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "report"
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--reward-scale", "huber",
-                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-crash-risk", "0.2"])
+                                   "--rl-hyperparameters", '{"gamma": 0.9}', "--rl-demos", "--rl-crash-risk", "0.2",
+                                   "--rl-seeds", "2"])
     assert res.exit_code == 0, res.output
     agent = json.loads((out / "work" / "agent-tailgating-maxent" / "agent.json").read_text())
     assert agent["hyperparameters"]["gamma"] == 0.9 and agent["demo_transitions"] > 0
@@ -23,17 +24,28 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
     table = results["styles"]["table"]
-    assert set(table) == {"tailgating/irl-maxent", "tailgating/planner-maxent", "tailgating/bc"}
+    assert set(table) == {"tailgating/irl-maxent", "tailgating/irl-maxent-seed1", "tailgating/planner-maxent", "tailgating/bc"}
+    seed1 = json.loads((out / "work" / "agent-tailgating-maxent-seed1" / "agent.json").read_text())
+    assert agent["seed"] == 0 and seed1["seed"] == 1 and seed1["hyperparameters"] == agent["hyperparameters"]
+    summary = results["styles"]["seeds"]["tailgating/irl-maxent"]
+    rows = [table["tailgating/irl-maxent"], table["tailgating/irl-maxent-seed1"]]
+    assert summary["seeds"] == [0, 1] and summary["n"] == 2
+    assert summary["nearest_own"] == sum(r["correct"] for r in rows) and summary["meets_bar"] == sum(r["meets_bar"] for r in rows)
+    assert summary["distance_min"] <= summary["distance_mean"] <= summary["distance_max"]
     for row in table.values():
         assert set(row["distances"]) == {"aggressive", "evasive", "tailgating"}
         assert row["nearest_expert"] in row["distances"]
+        assert row["meets_bar"] == (row["correct"] and max(row["key_metric_rel_error"].values()) <= 0.2
+                                    and row["collision_rate"] <= 0.1)
         for k, (lo, hi) in row["key_metric_rel_diff_ci95"].items():  # the key metrics, each with its interval
             assert k in row["key_metric_rel_error"] and lo is not None and lo <= hi
     assert set(results["shift"]) == {"dense traffic (vehicles_density 1.5)", "4 lanes"}
     gifs = sorted(p.name for p in (out / "gifs").iterdir())
-    assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent.gif", "tailgating-planner-maxent.gif"]
+    assert gifs == ["expert-tailgating.gif", "tailgating-bc.gif", "tailgating-irl-maxent-seed1.gif", "tailgating-irl-maxent.gif",
+                    "tailgating-planner-maxent.gif"]
     report = (out / "report.md").read_text()
     assert "nearest expert" in report and "tailgating/irl-maxent" in report and "signed 95 % CI, paired over seeds" in report
+    assert "### Across SB3 seeds (default traffic)" in report and f"| tailgating/irl-maxent | 0, 1 | {summary['nearest_own']}/2 |" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer; crash risk 0.2)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
 
@@ -46,6 +58,9 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     same = RunConfig.quick(workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True,
                           rl_crash_risk=0.2)
     check_agent_reuse(work / "agent-tailgating-maxent", same, load_reward(rpath), rpath)
+    check_agent_reuse(work / "agent-tailgating-maxent-seed1", same, load_reward(rpath), rpath, seed=1)
+    with pytest.raises(StageMismatch, match="seed=1, this run asks for 0"):
+        check_agent_reuse(work / "agent-tailgating-maxent-seed1", same, load_reward(rpath), rpath)
     import shutil
 
     old = shutil.copytree(work / "agent-tailgating-maxent", tmp_path / "old-agent")  # recorded before the crash rule
@@ -54,6 +69,18 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     (old / "agent.json").write_text(json.dumps(meta))
     with pytest.raises(StageMismatch, match=r"crash_rule=\"risk over the demos, capped at the reward's crash_reward\", "
                                             r"this run asks for 'risk over the demos'"):
+        check_agent_reuse(old, same, load_reward(rpath), rpath)
+    from irl_gym.highway.env import OBSERVATION
+
+    meta = json.loads((work / "agent-tailgating-maxent" / "agent.json").read_text())
+    (old / "agent.json").write_text(json.dumps(meta | {"env_config": meta["env_config"] | {"observation": OBSERVATION}}))
+    check_agent_reuse(old, same, load_reward(rpath), rpath)  # the run's env, spelled otherwise
+    del meta["observation"]  # an agent from before agent.json recorded it: highway-env's default, as this run's
+    (old / "agent.json").write_text(json.dumps(meta))
+    check_agent_reuse(old, same, load_reward(rpath), rpath)
+    (old / "agent.json").write_text(json.dumps(meta | {"observation": {"type": "Kinematics", "see_behind": True, "vehicles_count": 7}}))
+    with pytest.raises(StageMismatch, match=r"observation.see_behind=True, this run asks for False; "
+                                            r"observation.vehicles_count=7, this run asks for 5"):
         check_agent_reuse(old, same, load_reward(rpath), rpath)
     assert json.loads(rpath.with_suffix(".json").read_text())["run_learn_config"] == json.loads(json.dumps(learn_settings(same, "maxent")))
     with pytest.raises(StageMismatch, match=r"steps=300, this run asks for 400.*hyperparameters.gamma=0.9, this run asks for 0.8"
@@ -127,3 +154,46 @@ def test_key_metric_rel_diff_ci95_is_paired_and_seeded():
     two = {"speed_kph": e, "lane_changes_per_min": e}
     assert set(key_metric_rel_diff_ci95("aggressive", SimpleNamespace(per_episode=two), SimpleNamespace(per_episode=two))) == \
         {"speed_kph", "lane_changes_per_min"}
+
+
+def test_resume_refuses_stages_made_with_another_observation(tmp_path):
+    """Demos or a BC policy made with another observation than the run's are refused, naming what differs."""
+    from irl_gym.highway.recording import record_style
+    from irl_gym.pipeline import RunConfig, StageMismatch, check_work
+
+    work = tmp_path / "work"
+    traffic = {"duration": 4, "vehicles_count": 6}
+    behind = {"see_behind": True, "vehicles_count": 7}
+    record_style("tailgating", episodes=3, seed=0, out=work / "demos-tailgating", env_config={**traffic, "observation": behind},
+                 progress=False)
+    with pytest.raises(StageMismatch, match=r"demos-tailgating was made with observation.see_behind=True, this run asks for False; "
+                                            r"observation.vehicles_count=7, this run asks for 5"):
+        check_work(work, RunConfig.quick(env_config=traffic))
+    same = RunConfig.quick(env_config={**traffic, "observation": {"type": "Kinematics", **behind, "order": "sorted"}})
+    check_work(work, same)  # the same observation, spelled otherwise: accepted
+    (work / "bc-tailgating").mkdir()
+    (work / "bc-tailgating" / "agent.json").write_text(json.dumps({"kind": "bc", "env_config": None}))  # an old BC: 5 rows
+    with pytest.raises(StageMismatch, match=r"bc-tailgating was made with observation.see_behind=False, this run asks for True"):
+        check_work(work, same)
+    (work / "bc-tailgating" / "agent.json").write_text(json.dumps({"kind": "bc", "env_config": None, "observation": {"type": "Kinematics", **behind}}))
+    check_work(work, same)
+
+
+def test_bar_and_seed_labels():
+    from irl_gym.pipeline import RunConfig, agent_label, meets_bar, rl_seeds_of, seed_summary
+
+    row = {"correct": True, "key_metric_rel_error": {"speed_kph": 0.05, "lane_changes_per_min": 0.19}, "collision_rate": 0.10}
+    assert meets_bar(row)
+    assert not meets_bar(row | {"key_metric_rel_error": {"speed_kph": 0.05, "lane_changes_per_min": 0.21}})
+    assert not meets_bar(row | {"collision_rate": 0.15}) and not meets_bar(row | {"correct": False})
+    cfg = RunConfig(seed=3, rl_seeds=3)
+    assert rl_seeds_of(cfg) == [3, 4, 5]
+    assert [agent_label("mmp", s, cfg) for s in rl_seeds_of(cfg)] == ["irl-mmp", "irl-mmp-seed4", "irl-mmp-seed5"]
+    with pytest.raises(ValueError, match="rl_seeds must be ≥ 1, got 0"):
+        rl_seeds_of(RunConfig(rl_seeds=0))
+    table = {f"tailgating/{agent_label('maxent', s, cfg)}": row | {"correct": s != 4, "meets_bar": s == 3,
+                                                                    "distance_to_own_expert": 0.1 * s} for s in (3, 4, 5)}
+    summary = seed_summary(table, cfg)["tailgating/irl-maxent"]
+    assert summary == {"seeds": [3, 4, 5], "n": 3, "nearest_own": 2, "meets_bar": 1, "distance_mean": pytest.approx(0.4),
+                       "distance_min": pytest.approx(0.3), "distance_max": pytest.approx(0.5)}
+    assert seed_summary(table, RunConfig(seed=3)) == {}

@@ -27,9 +27,20 @@ only ~2 m/s of deceleration per 1 s decision, too weak to avoid rear-ending a sl
 ACTIONS: dict[str, int] = {"LANE_LEFT": 0, "IDLE": 1, "LANE_RIGHT": 2, "FASTER": 3, "SLOWER": 4}
 """Meta-action indices of DiscreteMetaAction. LANE_LEFT moves to a lower lane id (lane 0 is leftmost)."""
 
+OBSERVATION: dict[str, Any] = {"type": "Kinematics"}
+"""The observation every learner sees by default: highway-env's own ``Kinematics`` (the ego and its 4 nearest
+cars; cars more than two car lengths, 10 m, behind the ego are not listed). ``{"observation": {"see_behind":
+True, "vehicles_count": 7}}`` in an env config shows the cars behind too; measured on the evasive MaxEnt agent
+(README, "What the agents see") it did not bring the agent nearer its expert, so the default stays
+highway-env's."""
+
+LEGACY_OBSERVATION: dict[str, Any] = {"type": "Kinematics", "see_behind": False, "vehicles_count": 5}
+"""The observation of agents saved before ``agent.json`` recorded one (no ``"observation"`` key): highway-env's
+default ``Kinematics``, spelled out so that it stays what those agents saw whatever :data:`OBSERVATION` is."""
+
 DEFAULT_CONFIG: dict[str, Any] = {
     "action": {"type": "DiscreteMetaAction", "target_speeds": list(TARGET_SPEEDS)},
-    "observation": {"type": "Kinematics"},
+    "observation": OBSERVATION,
 }
 """Overrides applied on top of highway-fast-v0's own defaults (see :func:`highway_config`)."""
 
@@ -65,6 +76,27 @@ def highway_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
             f"got {merged['action'].get('type')!r}"
         )
     return merged
+
+
+def observation_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The observation config of a highway config: :data:`OBSERVATION` with ``config["observation"]`` merged in."""
+    return highway_config(config)["observation"]
+
+
+def canonical_observation(obs: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``obs`` with highway-env's defaults for a ``Kinematics`` observation filled in, so that two configs that
+    make the same observation compare equal (``{"type": "Kinematics"}`` and one that spells out
+    ``vehicles_count=5, see_behind=False``). Other observation types are returned as they are."""
+    if obs is None or obs.get("type") != "Kinematics":
+        return obs
+    import inspect
+
+    from highway_env.envs.common.observation import KinematicObservation
+
+    params = inspect.signature(KinematicObservation.__init__).parameters.values()
+    full = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty} | dict(obs)
+    full["features"] = list(full.get("features") or KinematicObservation.FEATURES)
+    return full
 
 
 def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | None = None, *,

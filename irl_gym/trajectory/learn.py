@@ -141,6 +141,24 @@ def env_config_of(demos: Demonstrations) -> dict | None:
         return None
 
 
+def observation_of(demos: Demonstrations) -> dict | None:
+    """The observation config the demos were recorded with: the env spec's (the full config the recorder's env
+    was made with), else the one :func:`env_config_of` resolves to; ``None`` when the dataset records neither."""
+    spec = demos.metadata.get("env_spec")
+    if spec:
+        try:
+            obs = (json.loads(spec).get("kwargs", {}).get("config") or {}).get("observation")
+        except (TypeError, json.JSONDecodeError, AttributeError):
+            obs = None
+        if obs is not None:
+            return obs
+    if demos.metadata.get("irl_gym", {}).get("env_config") is not None:
+        from irl_gym.highway.env import observation_config
+
+        return observation_config(env_config_of(demos))
+    return None
+
+
 def proposal_library(demo_actions: np.ndarray, k: int, rng: np.random.Generator) -> list[dict]:
     """``k`` controller specs: style experts (default and varied), randomised drivers, perturbed replays
     of the demo and random action sequences (roughly 3 : 3 : 3 : 1)."""
