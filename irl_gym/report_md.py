@@ -71,8 +71,10 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         f"Styles {', '.join(cfg['styles'])}; IRL {', '.join(cfg['algos'])}; {cfg['demos']} demos per style, "
         f"{cfg['candidates']} candidates per demo, {cfg['rounds']} constraint-generation rounds; "
         f"SB3 {cfg['rl_algo']} for {cfg['rl_steps']} steps{_rl_options(cfg)}; held-out seeds from {cfg['eval_seed']} "
-        f"({cfg['eval_episodes']} episodes, {cfg['shift_episodes']} in shifted traffic; the planner agents "
-        f"{cfg.get('planner_episodes') or cfg['eval_episodes']} and {cfg.get('planner_shift_episodes') or cfg['shift_episodes']}). "
+        f"({cfg['eval_episodes']} episodes, {cfg['shift_episodes']} in shifted traffic"
+        + (f"; the planner agents {cfg.get('planner_episodes') or cfg['eval_episodes']} and "
+           f"{cfg.get('planner_shift_episodes') or cfg['shift_episodes']}" if cfg.get("planner_agents", True) else "; no planner agents")
+        + (f"; {cfg['rl_seeds']} SB3 seeds per reward" if cfg.get("rl_seeds", 1) > 1 else "") + "). "
         f"Wall time {results['timings_s']['total']:.0f} s "
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
         "Distances are normalised style-metric distances (see `irl_gym.comparison`): RMS over the style metrics of",
