@@ -151,8 +151,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
             tick("learn", t0)
             t0 = time.perf_counter()
             for rl_seed in rl_seeds_of(cfg):
-                label = agent_label(algo, rl_seed, cfg)
-                adir = work / f"agent-{style}-{label.removeprefix('irl-')}"
+                label, adir = agent_label(algo, rl_seed, cfg), agent_dir(work, style, algo, rl_seed, cfg)
                 if (adir / "agent.json").is_file():
                     if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
                         check_agent_reuse(adir, cfg, reward, rpath, seed=rl_seed)
@@ -359,7 +358,7 @@ def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
             if rec is not None:
                 check_reuse(rpath, learn_settings(cfg, algo), rec)
             for rl_seed in rl_seeds_of(cfg):
-                adir = work / f"agent-{style}-{agent_label(algo, rl_seed, cfg).removeprefix('irl-')}"
+                adir = agent_dir(work, style, algo, rl_seed, cfg)
                 if (adir / "agent.json").is_file():
                     check_agent_reuse(adir, cfg, load_reward(rpath), rpath, seed=rl_seed)
 
@@ -451,6 +450,12 @@ def rl_seeds_of(cfg: RunConfig) -> list[int]:
     return [cfg.seed + k for k in range(cfg.rl_seeds)]
 
 
+def agent_dir(work: pathlib.Path, style: str, algo: str, rl_seed: int, cfg: RunConfig) -> pathlib.Path:
+    """The work folder of the SB3 agent on ``style``'s ``algo`` reward at ``rl_seed``: ``agent-STYLE-ALGO`` for
+    the run's own seed, ``agent-STYLE-ALGO-seedN`` for the others (see :func:`agent_label`)."""
+    return work / f"agent-{style}-{agent_label(algo, rl_seed, cfg).removeprefix('irl-')}"
+
+
 def agent_label(algo: str, rl_seed: int, cfg: RunConfig) -> str:
     """The table label of the SB3 agent on ``algo``'s reward at ``rl_seed``: ``irl-ALGO`` for the run's own
     seed (its work folder ``agent-STYLE-ALGO``, as in a one-seed run), ``irl-ALGO-seedN`` for the others."""
@@ -465,12 +470,12 @@ def seed_summary(table: dict[str, dict], cfg: RunConfig) -> dict[str, dict]:
     out = {}
     for style in cfg.styles:
         for algo in cfg.algos:
-            rows = [table[f"{style}/{agent_label(algo, s, cfg)}"] for s in rl_seeds_of(cfg)
-                    if f"{style}/{agent_label(algo, s, cfg)}" in table]
-            if not rows:
+            present = [(s, table[k]) for s in rl_seeds_of(cfg) if (k := f"{style}/{agent_label(algo, s, cfg)}") in table]
+            if not present:
                 continue
+            rows = [r for _, r in present]
             d = [r["distance_to_own_expert"] for r in rows]
-            out[f"{style}/irl-{algo}"] = {"seeds": rl_seeds_of(cfg)[:len(rows)], "n": len(rows),
+            out[f"{style}/irl-{algo}"] = {"seeds": [s for s, _ in present], "n": len(rows),
                                          "nearest_own": sum(r["correct"] for r in rows),
                                          "meets_bar": sum(r["meets_bar"] for r in rows),
                                          "distance_mean": sum(d) / len(d), "distance_min": min(d), "distance_max": max(d)}

@@ -181,7 +181,9 @@ def test_resume_refuses_stages_made_with_another_observation(tmp_path):
 
 
 def test_bar_and_seed_labels():
-    from irl_gym.pipeline import RunConfig, agent_label, meets_bar, rl_seeds_of, seed_summary
+    import pathlib
+
+    from irl_gym.pipeline import RunConfig, agent_dir, agent_label, meets_bar, rl_seeds_of, seed_summary
 
     row = {"correct": True, "key_metric_rel_error": {"speed_kph": 0.05, "lane_changes_per_min": 0.19}, "collision_rate": 0.10}
     assert meets_bar(row)
@@ -190,6 +192,7 @@ def test_bar_and_seed_labels():
     cfg = RunConfig(seed=3, rl_seeds=3)
     assert rl_seeds_of(cfg) == [3, 4, 5]
     assert [agent_label("mmp", s, cfg) for s in rl_seeds_of(cfg)] == ["irl-mmp", "irl-mmp-seed4", "irl-mmp-seed5"]
+    assert [agent_dir(pathlib.Path("w"), "evasive", "mmp", s, cfg).name for s in (3, 4)] == ["agent-evasive-mmp", "agent-evasive-mmp-seed4"]
     with pytest.raises(ValueError, match="rl_seeds must be ≥ 1, got 0"):
         rl_seeds_of(RunConfig(rl_seeds=0))
     table = {f"tailgating/{agent_label('maxent', s, cfg)}": row | {"correct": s != 4, "meets_bar": s == 3,
@@ -198,3 +201,5 @@ def test_bar_and_seed_labels():
     assert summary == {"seeds": [3, 4, 5], "n": 3, "nearest_own": 2, "meets_bar": 1, "distance_mean": pytest.approx(0.4),
                        "distance_min": pytest.approx(0.3), "distance_max": pytest.approx(0.5)}
     assert seed_summary(table, RunConfig(seed=3)) == {}
+    del table["tailgating/irl-maxent-seed4"]  # a seed missing from the table is not counted
+    assert seed_summary(table, cfg)["tailgating/irl-maxent"]["seeds"] == [3, 5]
