@@ -64,6 +64,7 @@ def _rl_options(cfg: dict) -> str:
 
 def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents: dict) -> pathlib.Path:
     from irl_gym.evaluation import metrics_to_markdown
+    from irl_gym.pipeline import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
 
     cfg = results["config"]
     lines = [
@@ -79,7 +80,8 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
         "Distances are normalised style-metric distances (see `irl_gym.comparison`): RMS over the style metrics of",
         "(agent − expert) / (spread of the three experts). An agent reproduces its style when its nearest expert is its own.", "",
-        "The bar (issue #6): nearest its own expert, each key metric within 20 % of the expert's, collision rate ≤ 0.10.", "",
+        f"The bar (issue #6): nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
+        f"collision rate ≤ {MAX_COLLISION_RATE:.2f}.", "",
         "## Held-out seeds, default traffic", "", nearest_table(results["styles"]["table"]), "",
     ]
     if results["styles"].get("seeds"):

@@ -46,6 +46,7 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     report = (out / "report.md").read_text()
     assert "nearest expert" in report and "tailgating/irl-maxent" in report and "signed 95 % CI, paired over seeds" in report
     assert "the planner agents 2 and 1; 2 SB3 seeds per reward)" in report
+    assert "each key metric within 20 % of the expert's, collision rate ≤ 0.10." in report
     assert "### Across SB3 seeds (default traffic)" in report and f"| tailgating/irl-maxent | 0, 1 | {summary['nearest_own']}/2 |" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer; crash risk 0.2)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
