@@ -514,6 +514,17 @@ def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None, obser
     return out
 
 
+def check_agent_observation(agent, policy, env, env_config: dict) -> None:
+    """Refuse to run ``policy`` (loaded from ``agent``) in ``env`` (made from ``env_config``) when the env's
+    observations have another shape than the ones it was trained on: a clear error naming both, instead of
+    numpy's broadcasting error deep in the first ``predict``. Policies without an observation space pass."""
+    space = getattr(policy, "observation_space", None)
+    if getattr(space, "shape", None) is not None and space.shape != env.observation_space.shape:
+        raise ValueError(f"agent {str(agent)!r} takes observations of shape {space.shape}, but its env config's observation "
+                         f"{env_config.get('observation')} gives {env.observation_space.shape}: set \"observation\" in its "
+                         f"{AGENT_FILE} (or in --env-config) to the one it was trained on")
+
+
 def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100, env_config: dict | None = None,
                    *, use_agent_config: bool = True) -> dict:
     """Style metrics and env return of an agent over ``episodes`` seeds ``seed, seed+1, ...``.
@@ -531,12 +542,11 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
     cfg = agent_env_config(meta, env_config, use_agent_config=use_agent_config)
     policy = load_policy(agent)
     env = make_highway_env(cfg)
-    space = getattr(policy, "observation_space", None)
-    if getattr(space, "shape", None) is not None and space.shape != env.observation_space.shape:
+    try:
+        check_agent_observation(agent, policy, env, cfg)
+    except ValueError:
         env.close()
-        raise ValueError(f"agent {str(agent)!r} takes observations of shape {space.shape}, but its env config's observation "
-                         f"{cfg['observation']} gives {env.observation_space.shape}: set \"observation\" in its "
-                         f"{AGENT_FILE} (or in --env-config) to the one it was trained on")
+        raise
     seeds = list(range(seed, seed + episodes))
     reward = None
     if meta["kind"] == "sb3" and meta.get("reward"):

@@ -265,7 +265,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                     policy, ecfg = _OpenLoop(acts), cfg.env_config
                 else:  # the traffic of the run, the observation the agent was trained on
                     policy, ecfg = load_policy(adir), agent_env_config(adir, cfg.env_config, use_agent_config=False)
-                gifs[f"{style}/{label}"] = str(write_gif(policy, cfg.eval_seed, ecfg, out / "gifs" / f"{style}-{label}.gif"))
+                gifs[f"{style}/{label}"] = str(write_gif(policy, cfg.eval_seed, ecfg, out / "gifs" / f"{style}-{label}.gif",
+                                                         name=str(adir) if adir is not None else None))
     tick("report", t0)
     timings["total"] = time.perf_counter() - t_start
     results |= {"weights": weights, "gifs": gifs, "timings_s": timings}

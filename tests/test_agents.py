@@ -226,3 +226,10 @@ def test_agents_keep_the_observation_they_were_trained_on(tmp_path):
     (tmp_path / "bc" / "agent.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match=r"takes observations of shape \(7, 5\).*gives \(5, 5\)"):
         evaluate_agent(tmp_path / "bc", episodes=1, seed=100)
+    # the report's GIF writer runs the same check (as scripts/learned_return.py does)
+    from irl_gym.agents import load_policy
+    from irl_gym.report import write_gif
+
+    with pytest.raises(ValueError, match=r"agent '.*bc' takes observations of shape \(7, 5\).*gives \(5, 5\)"):
+        write_gif(load_policy(tmp_path / "bc"), 0, agent_env_config(tmp_path / "bc"), tmp_path / "bc.gif", name=str(tmp_path / "bc"))
+    assert not (tmp_path / "bc.gif").exists()
