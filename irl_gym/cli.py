@@ -123,6 +123,7 @@ def learn(
     rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds (plans under the current reward join the candidates)."),
     beam: int = typer.Option(2, min=1, help="Beam width of the constraint-generation planner."),
     reserve: int = typer.Option(1, min=0, help="Safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
+    plan_demos: Optional[int] = typer.Option(None, min=1, help="Demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
@@ -130,6 +131,7 @@ def learn(
     features: str = typer.Option("auto", help="Feature map to learn over: auto (highway_style for demos recorded with the highway map, else the recorded one), recorded (the demos' own) or a registered kind, e.g. highway_style (highway features plus speed and headway bumps; the demos are replayed with it)."),
     crash: str = typer.Option("infeasible", help="Crashes: infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the stopped crash state)."),
     gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
+    policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
     """Learn a reward from demonstrations (trajectory-level MaxEnt or MMP over candidate sets, or CIOC on
     continuous scenes recorded with `irl-gym record --continuous`)."""
@@ -161,10 +163,18 @@ def learn(
         recorded = (d.feature_map_config or {}).get("kind")
         features = "highway_style" if recorded == "highway" else "recorded"
     cache = None if no_cache else str(cache_dir or default_cache_dir())
+    from irl_gym.agents import read_agent
+
+    for a in policy_candidates:
+        try:
+            read_agent(a)
+        except (OSError, ValueError) as e:
+            raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint="--policy-candidates") from None
     try:
         cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
-                          cache_dir=cache, seed=seed, reward=reward.value, crash=crash,
-                          features=None if features == "recorded" else {"kind": features})
+                          cache_dir=cache, seed=seed, reward=reward.value, crash=crash, plan_demos=plan_demos,
+                          features=None if features == "recorded" else {"kind": features},
+                          policy_candidates=tuple(str(a) for a in policy_candidates))
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     if cfg.features is not None:
@@ -193,6 +203,10 @@ def learn(
     for r in report.curves:
         c.add_row(str(r["round"]), str(r["candidates"]), str(r["iterations"]), _sparkline(r["objective"]), _sparkline(r["gap"]))
     console.print(c)
+    for pc in report.policy_candidates:
+        margin = "n/a (every drive crashed)" if pc["demo_margin"] is None else f"{pc['demo_margin']:+.3f}"
+        console.print(f"policy candidate {pc['agent']}: {pc['drives']} drives, {pc['crashed']} crashed; "
+                      f"mean margin of the demo over the agent's drive under the learned reward: {margin}")
     console.print(f"timings: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))
     console.print(f"[green]wrote[/] {path} and {report_path}")
 

@@ -79,9 +79,15 @@ def test_record_metrics_learn_pipeline(tmp_path):
     plain = load_reward(tmp_path / "s.npz")
     assert plain.feature_map["kind"] == "highway" and "braking" in plain.feature_names and plain.crash_reward is None
     assert "headway_1" in reward.feature_names
-    for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes")):
+    res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "p.npz"), "--candidates", "4", "--rounds", "0",
+                              "--no-cache", "--policy-candidates", "expert:tailgating"])
+    assert res.exit_code == 0, res.output
+    assert "policy candidate expert:tailgating: 2 drives" in res.output, res.output
+    assert json.loads((tmp_path / "p.json").read_text())["policy_candidates"][0]["drives"] == 2
+    for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes"), ("--policy-candidates", "nowhere")):
         res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
         assert res.exit_code != 0 and value in res.output
+        assert not (tmp_path / "x.npz").exists()
 
 
 def test_cioc_record_and_learn(tmp_path):

@@ -179,3 +179,53 @@ def test_learn_with_style_features_and_infeasible_crashes(tmp_path):
         LearnConfig(crash="never")
     with pytest.raises(ValueError, match="features"):
         LearnConfig(features="highway_style")
+
+
+def test_policy_candidates_join_each_demos_candidates(tmp_path):
+    """An agent given as a policy candidate drives from every demo's start; each drive joins that demo's
+    candidates (one more per demo), and the report's margin is the learned reward's return of the demo
+    minus that of the agent's drive, recomputed here from an independent drive of the same agent."""
+    from irl_gym.agents import agent_env_config, load_policy, save_bc_agent
+    from irl_gym.bc import BCConfig, train_bc
+    from irl_gym.features.highway import HighwayStyleFeatures
+    from irl_gym.highway.env import make_highway_env
+
+    cfg_env = {"vehicles_count": 8, "duration": 8}
+    record_style("tailgating", episodes=3, seed=3, out=tmp_path / "d", env_config=cfg_env, progress=False)
+    demo_set = demos.load(tmp_path / "d")
+    save_bc_agent(train_bc(demo_set, BCConfig(hidden=(16,), max_epochs=2, seed=0)), tmp_path / "bc", cfg_env)
+    style = HighwayStyleFeatures().config()
+    common = dict(algo="maxent", candidates=6, rounds=0, cache_dir=str(tmp_path / "cache"), features=style)
+    _, plain = learn(demo_set, LearnConfig(**common))
+    reward, rep = learn(demo_set, LearnConfig(**common, policy_candidates=[str(tmp_path / "bc")]))
+    assert plain.policy_candidates == []
+    (pc,) = rep.policy_candidates
+    assert pc["agent"] == str(tmp_path / "bc") and pc["drives"] == 3
+
+    env, policy = make_highway_env(agent_env_config(tmp_path / "bc", env_config_of(demo_set))), load_policy(tmp_path / "bc")
+
+    def replay(ep, actions):
+        return rollout({"env_config": env_config_of(demo_set), "seed": int(ep.seed), "options": ep.options, "features": style,
+                        "horizon": 8, "controller": {"kind": "actions", "actions": list(actions)}})
+
+    drives = []
+    for ep in demo_set:
+        obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
+        acts, done = [], False
+        while not done and len(acts) < 8:
+            a = int(policy.predict(obs, deterministic=True)[0])
+            obs, _, term, trunc, _ = env.step(a)
+            acts.append(a)
+            done = term or trunc
+        drives.append(replay(ep, acts))
+    assert pc["crashed"] == sum(d.terminated for d in drives) < 3
+    margins = [float(np.sum(reward(replay(ep, ep.actions.tolist()).features))) - float(np.sum(reward(d.features)))
+               for ep, d in zip(demo_set, drives) if not d.terminated]
+    assert pc["demo_margin"] == pytest.approx(np.mean(margins), abs=1e-9)
+    assert pc["demo_margin"] > 0  # among the candidates, the clone's drive is ranked below the demo
+    new = [a - b for a, b in zip(rep.candidates_per_demo, plain.candidates_per_demo)]
+    assert all(n in (0, 1) for n in new) and sum(new) >= 2  # one more each, unless already there
+    with pytest.raises(ValueError, match="policy_candidates"):
+        LearnConfig(policy_candidates="expert:evasive")
+    with pytest.raises(FileNotFoundError, match="not an agent directory"):
+        learn(demo_set, LearnConfig(**common, policy_candidates=[str(tmp_path / "nowhere")]))

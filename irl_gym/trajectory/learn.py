@@ -12,6 +12,11 @@ The pipeline, for demonstrations recorded with a feature map (e.g. ``irl-gym rec
 4. for ``rounds`` rounds, plan from each demo's start under the current cost (MMP: loss-augmented) with
    beam search, add the plans to the candidate sets and refit (constraint generation).
 
+With ``LearnConfig.policy_candidates`` (agent directories, e.g. SB3 agents trained on an earlier reward), each
+policy also drives from every demo's start state and its trajectory joins that demo's candidates: the
+reward is refitted to rank what the agents did below what the expert did (policy-in-the-loop constraint
+generation, as adversarial IRL does with its policy's samples, here one round at a time).
+
 The result is a :class:`irl_gym.rewards.LinearReward` with reward = -cost, over the learned feature map,
 ready for :class:`wrappers.LearnedReward`; with crashes infeasible it carries a ``crash_reward``
 (:func:`crash_reward_of`) for ``LearnedReward(terminal="infeasible")``.
@@ -61,6 +66,10 @@ class LearnConfig:
         features: a feature-map config (``make_feature_map`` dict, e.g. ``{"kind": "highway_style"}``) to
             learn over instead of the one the demos were recorded with (the demos are replayed from their
             seeds, so any map over the simulator state works); ``None``: the recorded map.
+        policy_candidates: agent directories (SB3 agents, BC policies, ``expert:STYLE``: anything
+            :func:`irl_gym.agents.load_policy` loads) that drive from each demo's start state, deterministically,
+            in the learner's traffic with the observation they were trained on; each drive joins the demo's
+            candidates (replayed from its actions, like every candidate). ``()`` (default): none.
         crash: how a crash (terminal step) counts. ``"infeasible"`` (default): the demonstrators never crash,
             so crashing trajectories are outside the support — crashed candidates leave the MaxEnt
             normaliser and the MMP constraint set (of every demo that did not crash itself: a crashed demo
@@ -90,8 +99,12 @@ class LearnConfig:
     plan_demos: int | None = None
     features: dict | None = None
     crash: str = "infeasible"
+    policy_candidates: tuple[str, ...] = ()
 
     def __post_init__(self):
+        if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
+            raise ValueError(f"policy_candidates must be a sequence of agent directories (str), got {self.policy_candidates!r}")
+        self.policy_candidates = tuple(self.policy_candidates)
         if self.crash not in CRASH_MODES:
             raise ValueError(f"crash must be one of {CRASH_MODES}, got {self.crash!r}")
         if self.features is not None and not (isinstance(self.features, dict) and "kind" in self.features):
@@ -122,6 +135,9 @@ class LearnReport:
     timings_s: dict[str, float] = field(default_factory=dict)
     replay_max_abs_diff: float = 0.0
     env_config: dict | None = None
+    #: per ``LearnConfig.policy_candidates`` agent: its drives, how many crashed, and the learned reward's mean
+    #: margin of each demo over the agent's crash-free drive from the same start (return, undiscounted sum)
+    policy_candidates: list[dict] = field(default_factory=list)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -197,6 +213,45 @@ def _dedupe(trajs: list[Trajectory]) -> list[Trajectory]:
     return out
 
 
+def policy_actions(agent: str, demos: Demonstrations, env_config: dict | None, horizon: int) -> list[tuple[list[int], list[tuple[int, int]]]]:
+    """The actions ``agent`` takes, deterministically, from each demo's start state (its reset seed and
+    options) in ``env_config``'s traffic, seen through the observation the agent was trained on
+    (:func:`irl_gym.agents.agent_env_config`), for up to ``horizon`` steps or its episode's end; with each
+    drive the ego's (lane, target-speed index) after every step, to check its replay by.
+
+    Raises:
+        ValueError: the agent's observation does not fit its env (:func:`irl_gym.agents.check_agent_observation`).
+    """
+    from irl_gym.agents import agent_env_config, check_agent_observation, load_policy
+    from irl_gym.evaluation import _act
+    from irl_gym.highway.env import make_highway_env
+    from irl_gym.trajectory.rollout import ego_signature
+
+    cfg = agent_env_config(agent, env_config, use_agent_config=False)
+    policy = load_policy(agent)
+    env = make_highway_env(cfg)
+    try:
+        check_agent_observation(agent, policy, env, cfg)
+        out = []
+        for ep in demos:
+            obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
+            acts: list[int] = []
+            sig: list[tuple[int, int]] = []
+            if hasattr(policy, "reset") and not hasattr(policy, "predict"):
+                policy.reset(seed=int(ep.seed))
+            for _ in range(horizon):
+                a = int(np.asarray(_act(policy, obs, env)).reshape(-1)[0])
+                obs, _, term, trunc, _ = env.step(a)
+                acts.append(a)
+                sig.append(ego_signature(env.unwrapped))
+                if term or trunc:
+                    break
+            out.append((acts, sig))
+        return out
+    finally:
+        env.close()
+
+
 def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress: bool = False,
           env_config: dict | None = None) -> tuple[RewardModel, LearnReport]:
     """Learn a linear reward explaining ``demos`` (see the module docstring).
@@ -246,13 +301,28 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
                       "was the env config the same?", stacklevel=2)
     # 2. proposal candidates
     specs = [proposal_library(ep.actions, cfg.candidates, np.random.default_rng(rng.integers(2**31))) for ep in demos]
+    n_lib = [len(ss) for ss in specs]
+    signatures: list[list[list[tuple[int, int]]]] = []  # per agent, per demo
+    for agent in cfg.policy_candidates:  # after the library's draws: the proposals are the same with or without
+        drives = policy_actions(agent, demos, env_cfg, H)
+        for ss, (acts, _) in zip(specs, drives):
+            ss.append({"kind": "actions", "actions": acts})
+        signatures.append([sig for _, sig in drives])
     flat = [job(ep, s) for ep, ss in zip(demos, specs) for s in ss]
     trajs = parallel_map(cached_rollout, flat, workers=cfg.workers, progress=progress, desc="candidates", unit="traj")
     cands: list[list[Trajectory]] = []
     i = 0
-    for ss in specs:
+    for ss, n in zip(specs, n_lib):
         cands.append(trajs[i : i + len(ss)])
+        for k, tr in enumerate(cands[-1][n:]):  # a policy's drive, replayed from its actions, is the drive
+            sig = signatures[k][len(cands) - 1]
+            replayed = list(zip(tr.lanes[: len(tr.actions)].tolist(), tr.speed_bins[: len(tr.actions)].tolist()))
+            if len(tr.actions) != len(sig) or replayed != [tuple(x) for x in sig]:
+                raise RuntimeError(f"policy candidate {cfg.policy_candidates[k]!r}: its drive from demo {len(cands) - 1}'s start "
+                                   f"replayed otherwise from its actions (the agent's env and the learner's differ in "
+                                   f"more than the observation)")
         i += len(ss)
+    policy_trajs = [[cs[n + k] for cs, n in zip(cands, n_lib)] for k in range(len(cfg.policy_candidates))]
     timings["rollouts_s"] = time.perf_counter() - t0
 
     demo_phi = np.stack([r.feature_sum for r in replays])
@@ -308,6 +378,11 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     report.timings_s = timings
     report.replay_max_abs_diff = diff
     reward = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
+    for agent, drives in zip(cfg.policy_candidates, policy_trajs):
+        ok = [(r, d) for r, d in zip(replays, drives) if not d.terminated]
+        gap = float(np.mean([float(np.sum(reward(r.features))) - float(np.sum(reward(d.features))) for r, d in ok])) if ok else None
+        report.policy_candidates.append({"agent": agent, "drives": len(drives), "crashed": len(drives) - len(ok),
+                                         "demo_margin": gap})
     if cfg.crash == "infeasible":
         reward.crash_reward = crash_reward_of(reward, replays + [c for cs in support for c in cs])
     return reward, report
