@@ -525,6 +525,23 @@ def check_agent_observation(agent, policy, env, env_config: dict) -> None:
                          f"{AGENT_FILE} (or in --env-config) to the one it was trained on")
 
 
+def open_agent(agent, env_config: dict | None = None, *, use_agent_config: bool = True):
+    """``(policy, env, cfg)``: ``agent`` loaded, and a highway env made from :func:`agent_env_config` (``cfg``),
+    checked by :func:`check_agent_observation` (the env is closed before the error is raised). The caller
+    closes ``env``."""
+    from irl_gym.highway.env import make_highway_env
+
+    cfg = agent_env_config(agent, env_config, use_agent_config=use_agent_config)
+    policy = load_policy(agent)
+    env = make_highway_env(cfg)
+    try:
+        check_agent_observation(agent, policy, env, cfg)
+    except ValueError:
+        env.close()
+        raise
+    return policy, env, cfg
+
+
 def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100, env_config: dict | None = None,
                    *, use_agent_config: bool = True) -> dict:
     """Style metrics and env return of an agent over ``episodes`` seeds ``seed, seed+1, ...``.
@@ -536,17 +553,9 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
     from irl_gym.evaluation import style_metrics
     from irl_gym.features import make_feature_map
     from irl_gym.features.highway import HighwayMeasurements
-    from irl_gym.highway.env import make_highway_env
 
     meta = read_agent(agent)
-    cfg = agent_env_config(meta, env_config, use_agent_config=use_agent_config)
-    policy = load_policy(agent)
-    env = make_highway_env(cfg)
-    try:
-        check_agent_observation(agent, policy, env, cfg)
-    except ValueError:
-        env.close()
-        raise
+    policy, env, _ = open_agent(agent, env_config, use_agent_config=use_agent_config)
     seeds = list(range(seed, seed + episodes))
     reward = None
     if meta["kind"] == "sb3" and meta.get("reward"):

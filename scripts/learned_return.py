@@ -16,10 +16,9 @@ import json
 
 import numpy as np
 
-from irl_gym.agents import agent_env_config, check_agent_observation, load_policy
+from irl_gym.agents import open_agent
 from irl_gym.evaluation import rollout_episodes
 from irl_gym.features import make_feature_map
-from irl_gym.highway.env import make_highway_env
 from irl_gym.rewards import load_reward
 
 
@@ -39,9 +38,7 @@ def main() -> None:
     print(f"reward {a.reward}, seeds {a.seed}..{a.seed + a.episodes - 1}")
     print(f"| agent | learned return (mean ± sd) | per step | steps | crashes |\n|---|---:|---:|---:|---:|")
     for agent in a.agents:
-        ecfg = agent_env_config(agent, cfg)  # the observation the agent was trained on
-        env, policy = make_highway_env(ecfg), load_policy(agent)
-        check_agent_observation(agent, policy, env, ecfg)
+        policy, env, _ = open_agent(agent, cfg)  # the observation the agent was trained on, checked
         eps = rollout_episodes(env, policy, seeds, features=make_feature_map(reward.feature_map))
         env.close()
         rets = np.array([float(np.sum(reward(e.features))) for e in eps])

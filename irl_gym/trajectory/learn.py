@@ -222,16 +222,12 @@ def policy_actions(agent: str, demos: Demonstrations, env_config: dict | None, h
     Raises:
         ValueError: the agent's observation does not fit its env (:func:`irl_gym.agents.check_agent_observation`).
     """
-    from irl_gym.agents import agent_env_config, check_agent_observation, load_policy
+    from irl_gym.agents import open_agent
     from irl_gym.evaluation import _act
-    from irl_gym.highway.env import make_highway_env
     from irl_gym.trajectory.rollout import ego_signature
 
-    cfg = agent_env_config(agent, env_config, use_agent_config=False)
-    policy = load_policy(agent)
-    env = make_highway_env(cfg)
+    policy, env, _ = open_agent(agent, env_config, use_agent_config=False)
     try:
-        check_agent_observation(agent, policy, env, cfg)
         out = []
         for ep in demos:
             obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
