@@ -1,12 +1,8 @@
-"""irl-gym: inverse reinforcement learning for Gymnasium environments."""
+"""irl-gym: inverse reinforcement learning for Gymnasium environments.
 
-import os as _os
-import tempfile as _tempfile
-
-if not _os.environ.get("XDG_RUNTIME_DIR"):  # headless machines: SDL (highway-env rendering) complains otherwise
-    _runtime = _os.path.join(_tempfile.gettempdir(), f"irl-gym-runtime-{_os.getuid()}")
-    _os.makedirs(_runtime, mode=0o700, exist_ok=True)
-    _os.environ["XDG_RUNTIME_DIR"] = _runtime
+The generic core (demonstrations, feature maps, reward models, the learners, the wrappers) imports no
+domain; :mod:`irl_gym.highway` is the highway-env domain (import it to use highway-env's envs).
+"""
 
 from irl_gym import envs as _envs  # noqa: F401  (registers irl_gym/... environments)
 

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import tempfile
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -25,6 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from irl_gym.atomic import save_npz_atomic
 from irl_gym.demos import Demonstrations, DemonstrationError
 
 SCHEMA_VERSION = 1
@@ -137,11 +137,8 @@ class BCPolicy:
             "action_space": serialize_space(self.action_space), "history": asdict(self.history),
         }
         arrays = {f"param:{k}": v.detach().numpy() for k, v in self.net.state_dict().items()}
-        fd, tmp = tempfile.mkstemp(prefix=".policy.", suffix=".tmp", dir=directory)
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, __meta__=np.array(json.dumps(meta)), obs_mean=self.obs_mean, obs_std=self.obs_std, **arrays)
-        os.replace(tmp, directory / POLICY_FILE)
-        return directory / POLICY_FILE
+        return save_npz_atomic(directory / POLICY_FILE, {"__meta__": np.array(json.dumps(meta)), "obs_mean": self.obs_mean,
+                                                         "obs_std": self.obs_std, **arrays})
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> "BCPolicy":

@@ -16,6 +16,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from irl_gym.atomic import write_text_atomic
+from irl_gym.highway.experts import STYLES
+
 app = typer.Typer(
     name="irl-gym",
     help="Inverse reinforcement learning for Gymnasium: record demos, learn rewards, train agents on them.",
@@ -25,10 +28,8 @@ app = typer.Typer(
 console = Console()
 
 
-class Style(str, Enum):
-    aggressive = "aggressive"
-    evasive = "evasive"
-    tailgating = "tailgating"
+Style = Enum("Style", {s: s for s in STYLES}, type=str)
+"""The expert styles (:data:`irl_gym.highway.experts.STYLES`)."""
 
 
 def parse_json_option(value: Optional[str], name: str) -> Optional[dict]:
@@ -63,7 +64,7 @@ def record(
     """Record scripted highway-env expert demonstrations into a Minari dataset."""
     cfg = parse_json_option(env_config, "--env-config")
     if continuous:
-        from irl_gym.cioc.highway_learn import record_cioc_demos
+        from irl_gym.highway.cioc.learn import record_cioc_demos
 
         paths = record_cioc_demos(style.value, range(seed, seed + episodes), out, config=cfg, noise=noise)
         console.print(f"[green]recorded[/] {len(paths)} continuous {style.value} scenes into {out}")
@@ -84,7 +85,7 @@ def metrics(
 ):
     """Style metrics (speed, collisions, time behind/in front, lane changes, clearance, headway) of a dataset."""
     from irl_gym import demos
-    from irl_gym.evaluation import format_metrics_table, metrics_to_json, style_metrics
+    from irl_gym.highway.metrics import format_metrics_table, metrics_to_json, style_metrics
 
     m = style_metrics(demos.load(demos_dir))
     if as_json:
@@ -138,7 +139,7 @@ def learn(
     if algo == Algo.cioc:
         if reward == RewardKind.neural:
             raise typer.BadParameter("--algo cioc learns --reward linear or gp", param_hint="--reward")
-        from irl_gym.cioc.highway_learn import learn_cioc
+        from irl_gym.highway.cioc.learn import learn_cioc
 
         if gp_beta in ("select", "learned"):
             beta = None if gp_beta == "learned" else "select"
@@ -163,7 +164,7 @@ def learn(
         recorded = (d.feature_map_config or {}).get("kind")
         features = "highway_style" if recorded == "highway" else "recorded"
     cache = None if no_cache else str(cache_dir or default_cache_dir())
-    from irl_gym.agents import read_agent
+    from irl_gym.highway.agents import read_agent
 
     for a in policy_candidates:
         try:
@@ -186,10 +187,7 @@ def learn(
             raise typer.BadParameter(str(e), param_hint="--features") from None
     model, report = learn_reward(d, cfg, progress=True)
     path = model.save(out)
-    report_path = path.with_suffix(".json")
-    tmp = report_path.with_name("." + report_path.name + ".tmp")
-    tmp.write_text(report.to_json())
-    tmp.replace(report_path)
+    report_path = write_text_atomic(path.with_suffix(".json"), report.to_json())
     if hasattr(model, "weights"):
         t = Table(title=f"learned reward ({algo.value}): reward = -cost, per step")
         t.add_column("feature")
@@ -237,12 +235,12 @@ def train(
     terminal: str = typer.Option("auto", help="Crash valuation: auto (infeasible for rewards learned with crashes infeasible, else absorbing), infeasible (crash worth the reward's crash_reward to the horizon), absorbing (the stopped crash state persists to the horizon) or plain."),
     eval_every: int = typer.Option(5_000, min=0, help="Steps between style evaluations on held-out seeds (0: none)."),
     demos: Optional[str] = typer.Option(None, help="DQN only: prefill the replay buffer with these demonstrations (Minari dataset), replayed in the training env and relabelled by the learned reward (DQfD-style; needs the demos' env config)."),
-    reward_scale: Optional[str] = typer.Option(None, help="Factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.agents.huber_reward_scale). Default: 1."),
+    reward_scale: Optional[str] = typer.Option(None, help="Factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.highway.agents.huber_reward_scale). Default: 1."),
     crash_risk: Optional[float] = typer.Option(None, help="With --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), in place of the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""
-    from irl_gym.agents import TrainConfig, train_agent
+    from irl_gym.highway.agents import TrainConfig, train_agent
 
     cfg = parse_json_option(env_config, "--env-config")
     if cfg is None:
@@ -268,9 +266,10 @@ def bc(
 ):
     """Behaviour cloning: a torch policy observation -> action, fitted to the recorded episodes."""
     from irl_gym import demos
-    from irl_gym.agents import save_bc_agent
+    from irl_gym.highway.agents import save_bc_agent
     from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.trajectory.learn import env_config_of, observation_of
+    from irl_gym.highway.agents import observation_of
+    from irl_gym.trajectory.learn import env_config_of
 
     d = demos.load(demos_dir)
     policy = train_bc(d, BCConfig(max_epochs=epochs, patience=patience, val_fraction=val_fraction, seed=seed), progress=True)
@@ -289,8 +288,8 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Style metrics and env return of an SB3 agent, a BC policy or a scripted expert."""
-    from irl_gym.agents import evaluate_agent
-    from irl_gym.evaluation import format_metrics_table, metrics_to_json
+    from irl_gym.highway.agents import evaluate_agent
+    from irl_gym.highway.metrics import format_metrics_table, metrics_to_json
 
     cfg = parse_json_option(env_config, "--env-config")
     try:
@@ -312,11 +311,7 @@ def evaluate(
         console.print(f"learned return: {m:.3f} [{lo:.3f}, {hi:.3f}]")
 
 
-class StyleOrAll(str, Enum):
-    aggressive = "aggressive"
-    evasive = "evasive"
-    tailgating = "tailgating"
-    all = "all"
+StyleOrAll = Enum("StyleOrAll", {s: s for s in (*STYLES, "all")}, type=str)
 
 
 class AlgoOrAll(str, Enum):
@@ -344,7 +339,7 @@ def run(
     rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
-    from irl_gym.pipeline import STYLES, RunConfig, StageMismatch, run as run_pipeline
+    from irl_gym.highway.pipeline import RunConfig, StageMismatch, run as run_pipeline
 
     if quick and full:
         raise typer.BadParameter("choose one of --quick and --full")

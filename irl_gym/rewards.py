@@ -17,12 +17,14 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import tempfile
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 from torch import nn
+
+from irl_gym.atomic import save_npz_atomic
+from irl_gym.plugins import REWARD_ENTRY_POINTS, load_plugin
 
 #: Schema of the reward file; files with a newer schema are refused.
 SCHEMA_VERSION = 1
@@ -102,17 +104,8 @@ class RewardModel:
         path = pathlib.Path(path)
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
         d = self.to_dict()
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, __meta__=np.array(json.dumps(d["meta"])), **d["arrays"])
-            os.replace(tmp, path)
-        except BaseException:
-            pathlib.Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return save_npz_atomic(path, {"__meta__": np.array(json.dumps(d["meta"])), **d["arrays"]})
 
 
 class LinearReward(RewardModel):
@@ -253,14 +246,14 @@ def _from_dict(d: dict[str, Any], source: str) -> RewardModel:
         except RuntimeError as e:
             raise RewardFileError(f"{source}: network parameters do not match its architecture: {e}") from None
         return model
-    if kind not in _EXTRA_KINDS and kind == "cioc_gp":
-        import irl_gym.cioc.highway_gp  # noqa: F401  (registers the kind)
+    if kind not in _EXTRA_KINDS and isinstance(kind, str):
+        load_plugin(REWARD_ENTRY_POINTS, kind)  # a domain's reward kind (e.g. highway's "cioc_gp")
     if kind in _EXTRA_KINDS:
         return _EXTRA_KINDS[kind](meta, arrays)
     raise RewardFileError(f"{source}: unknown reward kind {kind!r}; known: linear, neural, {', '.join(_EXTRA_KINDS)}")
 
 
-#: Other reward kinds (e.g. the GP reward of ``irl_gym.cioc``) register a ``(meta, arrays) -> model`` builder.
+#: Other reward kinds (e.g. the highway CIOC GP reward, :mod:`irl_gym.highway.cioc.gp`) register a ``(meta, arrays) -> model`` builder.
 _EXTRA_KINDS: dict[str, Any] = {}
 
 

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from irl_gym.features.highway import HighwayFeatures, HighwayMeasurements
+from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
 from irl_gym.highway import make_highway_env
 from irl_gym.highway.experts import StyleExpert
 

@@ -23,8 +23,8 @@ def main() -> None:
 
     import numpy as np
 
-    from irl_gym.agents import TrainConfig, train_agent
-    from irl_gym.features.highway import HighwayFeatures
+    from irl_gym.highway.agents import TrainConfig, train_agent
+    from irl_gym.highway.features import HighwayFeatures
     from irl_gym.rewards import LinearReward
 
     tmp = tempfile.mkdtemp(prefix="bench-train-")

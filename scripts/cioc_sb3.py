@@ -1,12 +1,12 @@
 """SB3 on a CIOC reward: continuous demos of a style -> linear CIOC reward -> SAC/PPO -> style metrics.
 
 For each ``--style``: record ``--demos`` sub-step scenes of the scripted expert (seeds ``seed..``),
-learn the linear CIOC reward (:func:`irl_gym.cioc.highway_learn.learn_cioc`), train SB3 SAC (or PPO)
+learn the linear CIOC reward (:func:`irl_gym.highway.cioc.learn.learn_cioc`), train SB3 SAC (or PPO)
 on ``wrappers.LearnedReward`` over highway-fast with ``ContinuousAction``
-(:func:`irl_gym.cioc.highway.make_continuous_env`, the demos' env config otherwise), then drive the
-agent deterministically from held-out seeds and compare its :func:`irl_gym.evaluation.style_metrics`
+(:func:`irl_gym.highway.cioc.dynamics.make_continuous_env`, the demos' env config otherwise), then drive the
+agent deterministically from held-out seeds and compare its :func:`irl_gym.highway.metrics.style_metrics`
 with the three experts' (same seeds, their own DiscreteMetaAction env) by
-:func:`irl_gym.comparison.nearest_expert`. Prints one table row per style.
+:func:`irl_gym.highway.comparison.nearest_expert`. Prints one table row per style.
 
 The agent acts at ``--policy-frequency`` (default 5 Hz: the 0.2 s sub-step at which the demos' low-level
 (acceleration, steering) were recorded and the CIOC stage reward was learned; highway-fast's own 1 Hz
@@ -32,13 +32,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from irl_gym.cioc.highway_fit import STYLES
-from irl_gym._io import write_json_atomic
+from irl_gym.highway.cioc.fit import STYLES
+from irl_gym.atomic import write_json_atomic
 
 
 def expert_metrics(seeds, env_config=None) -> dict:
     """Style metrics of the three scripted experts from ``seeds`` (their DiscreteMetaAction env)."""
-    from irl_gym.evaluation import rollout_episodes, style_metrics
+    from irl_gym.highway.metrics import rollout_episodes, style_metrics
     from irl_gym.highway import make_highway_env
     from irl_gym.highway.experts import StyleExpert
 
@@ -63,11 +63,11 @@ def make_agent(algo: str, env, seed: int):
 
 def run_style(style: str, args, experts: dict, work: pathlib.Path) -> dict:
     """Record, learn, train and evaluate one style; returns the table row."""
-    from irl_gym.cioc.highway import make_continuous_env
-    from irl_gym.cioc.highway_features import SmoothHighwayFeatures
-    from irl_gym.cioc.highway_learn import learn_cioc, record_cioc_demos
-    from irl_gym.comparison import nearest_expert
-    from irl_gym.evaluation import rollout_episodes, style_metrics
+    from irl_gym.highway.cioc.dynamics import make_continuous_env
+    from irl_gym.highway.cioc.features import SmoothHighwayFeatures
+    from irl_gym.highway.cioc.learn import learn_cioc, record_cioc_demos
+    from irl_gym.highway.comparison import nearest_expert
+    from irl_gym.highway.metrics import rollout_episodes, style_metrics
     from irl_gym.rewards import load_reward
     from wrappers import LearnedReward
 

@@ -3,7 +3,7 @@
 For each reward kind and style: fit on the ``--train-seeds`` scenes of the style's expert, re-optimise
 the learned reward (trajectory optimisation under the demo model, other cars replaying their
 recording) from the starts of the ``--test-seeds`` windows, and compare its style metrics with the
-experts' own held-out windows (:func:`irl_gym.cioc.highway_fit.evaluate_styles`; the protocol of the
+experts' own held-out windows (:func:`irl_gym.highway.cioc.fit.evaluate_styles`; the protocol of the
 slow test ``tests/test_cioc_highway.py``). Prints one markdown row per (reward, style).
 
     python scripts/cioc_styles.py                      # linear and GP, seeds 0-3 / 10-11, ~7 min on one core
@@ -26,9 +26,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import torch
 
-from irl_gym.cioc.highway_demos import scene_windows
-from irl_gym.cioc.highway_fit import STYLES, evaluate_styles, window_loglik
-from irl_gym._io import write_json_atomic
+from irl_gym.highway.cioc.demos import scene_windows
+from irl_gym.highway.cioc.fit import STYLES, evaluate_styles, window_loglik
+from irl_gym.atomic import write_json_atomic
 
 
 def main(argv=None) -> list[dict]:
@@ -49,7 +49,7 @@ def main(argv=None) -> list[dict]:
         except ValueError:
             p.error(f"--gp-beta must be select, learned or a number, got {args.gp_beta!r}")
     torch.set_num_threads(1)
-    from irl_gym.cioc.highway_demos import record_scene
+    from irl_gym.highway.cioc.demos import record_scene
 
     scenes = {(s, k): record_scene(s, k) for s in STYLES for k in [*args.train_seeds, *args.test_seeds]}
     rows = []

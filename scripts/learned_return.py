@@ -16,8 +16,8 @@ import json
 
 import numpy as np
 
-from irl_gym.agents import open_agent
-from irl_gym.evaluation import rollout_episodes
+from irl_gym.highway.agents import open_agent
+from irl_gym.highway.metrics import rollout_episodes
 from irl_gym.features import make_feature_map
 from irl_gym.rewards import load_reward
 

@@ -5,9 +5,9 @@
 
 For each style, the demos in ``DEMOS_ROOT/demos-<style>`` (as ``irl-gym run`` writes them; or any folder
 ``irl-gym record`` wrote) are learned from with :func:`irl_gym.trajectory.learn.learn`, then the beam-search
-planner (:func:`irl_gym.trajectory.evaluate.planner_episodes`) drives under the learned reward from the
+planner (:func:`irl_gym.highway.planner_eval.planner_episodes`) drives under the learned reward from the
 held-out seeds, and the three scripted experts drive the same seeds. The table gives, per (style, algo),
-the nearest expert by normalised style-metric distance (:mod:`irl_gym.comparison`), the distances, the key
+the nearest expert by normalised style-metric distance (:mod:`irl_gym.highway.comparison`), the distances, the key
 metric's relative error and the collision rate; then the learned weights by feature name. Results (and the
 style metrics) go to ``--out`` as JSON. Everything is seeded: a rerun reproduces the numbers.
 """
@@ -20,13 +20,13 @@ import sys
 import time
 
 from irl_gym import demos as demos_mod
-from irl_gym._io import write_json_atomic
-from irl_gym.comparison import nearest_expert
-from irl_gym.evaluation import metrics_to_json, rollout_episodes, style_metrics
+from irl_gym.atomic import write_json_atomic
+from irl_gym.highway.comparison import nearest_expert
+from irl_gym.highway.metrics import metrics_to_json, rollout_episodes, style_metrics
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert
-from irl_gym.pipeline import _key_metric_error
-from irl_gym.trajectory.evaluate import planner_episodes
+from irl_gym.highway.pipeline import _key_metric_error
+from irl_gym.highway.planner_eval import planner_episodes
 from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn
 
 

@@ -18,9 +18,9 @@ import sys
 import time
 from types import SimpleNamespace
 
-from irl_gym.agents import TrainConfig, train_agent, evaluate_agent
-from irl_gym.comparison import nearest_expert
-from irl_gym.pipeline import STYLES, _key_metric_error
+from irl_gym.highway.agents import TrainConfig, train_agent, evaluate_agent
+from irl_gym.highway.comparison import nearest_expert
+from irl_gym.highway.pipeline import STYLES, _key_metric_error
 
 
 def main():

@@ -18,7 +18,7 @@ import pathlib
 import sys
 import time
 
-from irl_gym.evaluation import metrics_to_markdown, rollout_episodes, style_metrics
+from irl_gym.highway.metrics import metrics_to_markdown, rollout_episodes, style_metrics
 from irl_gym.highway import make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert
 from irl_gym.parallel import parallel_map

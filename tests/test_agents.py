@@ -6,10 +6,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.agents import TrainConfig, evaluate_agent, horizon_of, read_agent, save_bc_agent, train_agent
+from irl_gym.highway.agents import TrainConfig, evaluate_agent, horizon_of, read_agent, save_bc_agent, train_agent
 from irl_gym.bc import BCConfig, train_bc
 from irl_gym.features import ObservationActionFeatures
-from irl_gym.features.highway import HighwayFeatures
+from irl_gym.highway.features import HighwayFeatures
 from irl_gym.rewards import LinearReward
 from wrappers import LearnedReward
 
@@ -98,7 +98,7 @@ def test_terminal_factor_discounted():
 def test_infeasible_terminal_pays_the_crash_reward_to_the_horizon(tmp_path):
     """terminal='infeasible': the terminal step is worth crash_reward for itself and every absorbing step
     after it; crash_reward survives save/load and moves with the offset; 'auto' picks it when set."""
-    from irl_gym.agents import resolve_terminal
+    from irl_gym.highway.agents import resolve_terminal
     from irl_gym.rewards import load_reward
 
     base = gym.make("CartPole-v1", max_episode_steps=30)
@@ -173,7 +173,7 @@ def test_train_and_evaluate_sb3(tmp_path, highway_reward, algo, n_envs):
 
 
 def test_evaluate_expert_and_bc(tmp_path):
-    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.metrics import rollout_episodes
     from irl_gym.highway.env import make_highway_env
     from irl_gym.highway.experts import StyleExpert
     from irl_gym import demos
@@ -197,8 +197,8 @@ def test_evaluate_expert_and_bc(tmp_path):
 def test_agents_keep_the_observation_they_were_trained_on(tmp_path):
     """An agent runs with the observation recorded in its agent.json whatever traffic it is evaluated in;
     one saved before the observation was recorded (no "observation" key) gets highway-env's old default."""
-    from irl_gym.agents import agent_env_config
-    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.agents import agent_env_config
+    from irl_gym.highway.metrics import rollout_episodes
     from irl_gym.highway.env import LEGACY_OBSERVATION, OBSERVATION, make_highway_env
     from irl_gym.highway.experts import StyleExpert
     from irl_gym import demos
@@ -227,8 +227,8 @@ def test_agents_keep_the_observation_they_were_trained_on(tmp_path):
     with pytest.raises(ValueError, match=r"takes observations of shape \(7, 5\).*gives \(5, 5\)"):
         evaluate_agent(tmp_path / "bc", episodes=1, seed=100)
     # the report's GIF writer runs the same check (as scripts/learned_return.py does)
-    from irl_gym.agents import load_policy
-    from irl_gym.report import write_gif
+    from irl_gym.highway.agents import load_policy
+    from irl_gym.highway.report import write_gif
 
     with pytest.raises(ValueError, match=r"agent '.*bc' takes observations of shape \(7, 5\).*gives \(5, 5\)"):
         write_gif(load_policy(tmp_path / "bc"), 0, agent_env_config(tmp_path / "bc"), tmp_path / "bc.gif", name=str(tmp_path / "bc"))

@@ -4,9 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.agents import (CRASH_RULE, TrainConfig, crash_reward_for_risk, crash_risk_of, demo_transitions,
+from irl_gym.highway.agents import (CRASH_RULE, TrainConfig, crash_reward_for_risk, crash_risk_of, demo_transitions,
                             huber_reward_scale, prefill_replay_buffer, read_agent, train_agent)
-from irl_gym.features.highway import HighwayFeatures
+from irl_gym.highway.features import HighwayFeatures
 from irl_gym.rewards import LinearReward
 
 TINY = {"duration": 6, "vehicles_count": 6}
@@ -48,7 +48,7 @@ def test_crash_risk_makes_gambles_at_or_above_q_not_worth_it(q):
 @pytest.fixture(scope="module")
 def tiny_demos():
     from irl_gym import demos
-    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.metrics import rollout_episodes
     from irl_gym.highway.env import make_highway_env
     from irl_gym.highway.experts import StyleExpert
 
@@ -222,7 +222,7 @@ def test_cli_train_reward_scale(tmp_path):
 
 
 def test_hyperparameters_override_the_sb3_defaults(tmp_path):
-    from irl_gym.agents import DQN_DEFAULTS, sb3_hyperparameters
+    from irl_gym.highway.agents import DQN_DEFAULTS, sb3_hyperparameters
 
     assert sb3_hyperparameters("dqn") == DQN_DEFAULTS
     h = sb3_hyperparameters("dqn", {"gamma": 0.95, "exploration_fraction": 0.3})

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from irl_gym.cioc.dynamics import rollout
-from irl_gym.cioc.highway import HighwayKinematics, ego_state, make_continuous_env
-from irl_gym.cioc.highway_demos import demo_kinematics, record_scene, scene_windows, trajectory_episode
-from irl_gym.cioc.highway_features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features, smooth_features
-from irl_gym.cioc.highway_fit import fit_highway, style_windows
+from irl_gym.highway.cioc.dynamics import HighwayKinematics, ego_state, make_continuous_env
+from irl_gym.highway.cioc.demos import demo_kinematics, record_scene, scene_windows, trajectory_episode
+from irl_gym.highway.cioc.features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features, smooth_features
+from irl_gym.highway.cioc.fit import fit_highway, style_windows
 from irl_gym.cioc.result import CIOCResult
 
 
@@ -126,7 +126,7 @@ def test_trajectory_episode_measures_headway_lane_changes_and_crash():
 
 
 def test_learned_reward_plugs_into_LearnedReward_on_a_continuous_env():
-    from irl_gym.cioc.highway_fit import to_linear_reward
+    from irl_gym.highway.cioc.fit import to_linear_reward
     from wrappers import LearnedReward
 
     weights = np.linspace(-1.0, 1.0, len(FEATURE_NAMES))
@@ -139,7 +139,7 @@ def test_learned_reward_plugs_into_LearnedReward_on_a_continuous_env():
 
 
 def test_fit_highway_learns_that_evasive_keeps_away_from_the_car_ahead_more_than_tailgating():
-    from irl_gym.cioc.highway_fit import fit_highway, style_windows
+    from irl_gym.highway.cioc.fit import fit_highway, style_windows
 
     fits = {s: fit_highway(style_windows(s, [0], horizon=25)) for s in ("tailgating", "evasive")}
     assert all(f.converged and f.rho == 0.0 for f in fits.values())
@@ -150,7 +150,7 @@ def test_fit_highway_learns_that_evasive_keeps_away_from_the_car_ahead_more_than
 @pytest.mark.slow
 def test_reoptimised_learned_rewards_reproduce_each_style_from_held_out_starts():
     """Issue 7 item 4: nearest expert 3/3 by style_metrics (about 3 min on one thread)."""
-    from irl_gym.cioc.highway_fit import evaluate_styles
+    from irl_gym.highway.cioc.fit import evaluate_styles
 
     out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11))
     assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
@@ -164,7 +164,7 @@ def test_reoptimised_gp_rewards_reproduce_all_styles_from_held_out_starts():
     learned instead, aggressive was not reproduced (README, "Continuous IOC"). The selection never
     sees the test seeds, and every fit starts at (so cannot lose to) the linear reward in training.
     """
-    from irl_gym.cioc.highway_fit import evaluate_styles
+    from irl_gym.highway.cioc.fit import evaluate_styles
 
     out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11), reward="gp")
     assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
@@ -177,7 +177,7 @@ def test_reoptimised_gp_rewards_reproduce_all_styles_from_held_out_starts():
 def test_learn_cioc_writes_a_reward_that_sb3_trains_on(tmp_path):
     from stable_baselines3 import SAC
 
-    from irl_gym.cioc.highway_learn import learn_cioc, record_cioc_demos
+    from irl_gym.highway.cioc.learn import learn_cioc, record_cioc_demos
     from irl_gym.rewards import load_reward
     from wrappers import LearnedReward
 
@@ -199,8 +199,8 @@ def test_learn_cioc_writes_a_reward_that_sb3_trains_on(tmp_path):
 
 
 def test_gp_fit_and_its_reward_model_agree_and_round_trip(tmp_path):
-    from irl_gym.cioc.highway_fit import style_windows
-    from irl_gym.cioc.highway_gp import GPHighwayReward, fit_highway_gp, gp_window_reward
+    from irl_gym.highway.cioc.fit import style_windows
+    from irl_gym.highway.cioc.gp import GPHighwayReward, fit_highway_gp, gp_window_reward
     from irl_gym.rewards import load_reward
 
     windows = style_windows("tailgating", [0], horizon=25)[:3]
@@ -224,7 +224,7 @@ def test_sac_trains_on_the_learned_cioc_reward_and_sees_exactly_it(tmp_path):
     from stable_baselines3 import SAC
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from irl_gym.cioc.highway_learn import learn_cioc, record_cioc_demos
+    from irl_gym.highway.cioc.learn import learn_cioc, record_cioc_demos
     from irl_gym.rewards import load_reward
     from wrappers import LearnedReward
 
@@ -274,7 +274,7 @@ def test_cioc_sb3_script_runs_end_to_end_on_a_short_config(tmp_path, capsys):
 
 
 def test_learn_cioc_names_a_minari_dataset_as_the_wrong_input(tmp_path):
-    from irl_gym.cioc.highway_learn import learn_cioc
+    from irl_gym.highway.cioc.learn import learn_cioc
     from irl_gym.highway.recording import record_style
 
     out = record_style("tailgating", 1, 0, tmp_path / "minari", env_config={"duration": 3}, progress=False)
@@ -283,8 +283,8 @@ def test_learn_cioc_names_a_minari_dataset_as_the_wrong_input(tmp_path):
 
 
 def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
-    from irl_gym.cioc.highway_fit import fit_highway, style_windows, window_loglik
-    from irl_gym.cioc.highway_gp import fit_highway_gp
+    from irl_gym.highway.cioc.fit import fit_highway, style_windows, window_loglik
+    from irl_gym.highway.cioc.gp import fit_highway_gp
 
     windows = style_windows("tailgating", [0], horizon=25)[:3]
     lin = fit_highway(windows, l2=0.0)
@@ -295,8 +295,8 @@ def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
 
 def test_gp_capacity_selection_only_scores_the_fit_windows(monkeypatch):
     """fit_highway_gp(beta="select") validates on folds of its own windows; the table is in the result."""
-    import irl_gym.cioc.highway_fit as hf
-    from irl_gym.cioc.highway_gp import fit_highway_gp
+    import irl_gym.highway.cioc.fit as hf
+    from irl_gym.highway.cioc.gp import fit_highway_gp
 
     windows = style_windows("tailgating", [0], horizon=25)[:4]
     starts = [tuple(d.x0.tolist()) for d, _ in windows]
@@ -323,8 +323,8 @@ def test_gp_capacity_selection_only_scores_the_fit_windows(monkeypatch):
 
 
 def test_evaluate_styles_selects_gp_capacity_on_train_seeds_only(monkeypatch):
-    import irl_gym.cioc.highway_gp as hg
-    from irl_gym.cioc.highway_fit import evaluate_styles
+    import irl_gym.highway.cioc.gp as hg
+    from irl_gym.highway.cioc.fit import evaluate_styles
 
     calls = []
 

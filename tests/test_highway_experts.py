@@ -6,7 +6,7 @@ import pickle
 import numpy as np
 import pytest
 
-from irl_gym.evaluation import rollout_episodes, style_metrics
+from irl_gym.highway.metrics import rollout_episodes, style_metrics
 from irl_gym.highway import ACTIONS, make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert, StyleParams, random_params, style_params, vary_params
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from irl_gym.features import make_feature_map
-from irl_gym.features.highway import HighwayFeatures, HighwayMeasurements
+from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
 from irl_gym.highway import ACTIONS, make_highway_env
 from irl_gym.highway.experts import StyleExpert
 
@@ -139,7 +139,7 @@ def test_needs_the_env():
 
 def test_style_features_extend_the_base_map_with_speed_and_headway_bumps():
     from irl_gym.features import make_feature_map
-    from irl_gym.features.highway import HEADWAY_CENTRES_S, SPEED_CENTRES_MPS, STYLE_BASE_NAMES, HighwayStyleFeatures
+    from irl_gym.highway.features import HEADWAY_CENTRES_S, SPEED_CENTRES_MPS, STYLE_BASE_NAMES, HighwayStyleFeatures
 
     env = make_highway_env({"duration": 5, "vehicles_count": 8})
     obs, _ = env.reset(seed=3)

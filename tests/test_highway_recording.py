@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from irl_gym import demos
-from irl_gym.evaluation import rollout_episodes, style_metrics
-from irl_gym.features.highway import HighwayFeatures, HighwayMeasurements
+from irl_gym.highway.metrics import rollout_episodes, style_metrics
+from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
 from irl_gym.highway import make_highway_env
 from irl_gym.highway.experts import StyleExpert
 from irl_gym.highway.recording import merge_datasets, record_style

@@ -7,14 +7,14 @@ import pytest
 from scipy import stats
 
 from irl_gym.demos import Episode
-from irl_gym.evaluation import (
+from irl_gym.highway.metrics import (
     METRIC_KEYS,
     format_metrics_table,
     metrics_to_json,
     metrics_to_markdown,
     style_metrics,
 )
-from irl_gym.features.highway import HighwayMeasurements
+from irl_gym.highway.features import HighwayMeasurements
 
 NAMES = HighwayMeasurements.names
 

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 
 from irl_gym import demos
-from irl_gym.features.highway import HighwayFeatures
+from irl_gym.highway.features import HighwayFeatures
 from irl_gym.highway.recording import record_style
 from irl_gym.rewards import load_reward
 from irl_gym.trajectory import maxent
-from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn, proposal_library
-from irl_gym.trajectory.planner import plan
+from irl_gym.highway.domain import HIGHWAY, proposal_library
+from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn
+from irl_gym.highway.planner import plan
 from irl_gym.trajectory.rollout import cached_rollout, job_key, pad, rollout
 
 TINY = {"vehicles_count": 6, "duration": 6}
@@ -17,7 +18,7 @@ FMAP = HighwayFeatures().config()
 
 
 def _job(controller, seed=0):
-    return {"env_config": TINY, "seed": seed, "options": None, "controller": controller, "features": FMAP, "horizon": 6}
+    return {"domain": HIGHWAY.name, "env_config": TINY, "seed": seed, "options": None, "controller": controller, "features": FMAP, "horizon": 6}
 
 
 def test_rollout_deterministic_and_replayable():
@@ -26,7 +27,7 @@ def test_rollout_deterministic_and_replayable():
     np.testing.assert_array_equal(a.features, b.features)
     c = rollout(_job({"kind": "actions", "actions": a.actions.tolist()}))
     np.testing.assert_array_equal(a.features, c.features)
-    np.testing.assert_array_equal(a.lanes, c.lanes)
+    np.testing.assert_array_equal(a.signature, c.signature)
     assert a.features.shape == (6, len(HighwayFeatures.names))
 
 
@@ -39,7 +40,7 @@ def test_pad_repeats_final_step():
 def test_crashed_candidate_is_padded_with_the_stopped_absorbing_state():
     """A crash at speed must not lock in the crash step's speed for the rest of the horizon."""
     names = HighwayFeatures.names
-    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.5}, "seed": 0, "options": None,
+    job = {"domain": HIGHWAY.name, "env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.5}, "seed": 0, "options": None,
            "controller": {"kind": "random", "seed": 0}, "features": FMAP, "horizon": 10}
     traj = rollout(job)
     n = len(traj.actions)
@@ -62,14 +63,14 @@ def test_planner_reserve_keeps_a_way_out_of_dead_ends():
     names = HighwayFeatures.names
     w = np.zeros(len(names))
     w[names.index("speed")], w[names.index("collision")] = -1.0, 1.0
-    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
+    job = {"domain": HIGHWAY.name, "env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
            "features": FMAP, "horizon": 10, "beam": 1, "cost_weights": w.tolist()}
     greedy = plan(job)
     safe = plan(job | {"reserve": 2})
     assert greedy.terminated and not safe.terminated
     assert (safe.features @ w).sum() < (greedy.features @ w).sum()
     # the reserve plan is exactly executable
-    replay = rollout({"env_config": job["env_config"], "seed": 1, "options": None, "features": FMAP, "horizon": 10,
+    replay = rollout({"domain": HIGHWAY.name, "env_config": job["env_config"], "seed": 1, "options": None, "features": FMAP, "horizon": 10,
                       "controller": {"kind": "actions", "actions": safe.actions.tolist()}})
     np.testing.assert_array_equal(replay.features, safe.features)
 
@@ -146,7 +147,7 @@ def test_planner_infeasible_crash_prefers_any_crash_free_plan():
     names = HighwayFeatures.names
     w = np.zeros(len(names))
     w[names.index("speed")], w[names.index("collision")] = -1.0, -20.0
-    job = {"env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
+    job = {"domain": HIGHWAY.name, "env_config": {"vehicles_count": 12, "duration": 10, "vehicles_density": 2.0}, "seed": 1, "options": None,
            "features": FMAP, "horizon": 10, "beam": 2, "reserve": 2, "cost_weights": w.tolist()}
     absorbing = plan(job)
     feasible = plan(job | {"crash": "infeasible"})
@@ -160,7 +161,7 @@ def test_learn_with_style_features_and_infeasible_crashes(tmp_path):
     """Learning over a feature map other than the recorded one replays the demos with it; with
     crash='infeasible' crashed candidates leave the support, so the collision feature never enters the fit
     (its weight stays exactly 0), while crash='absorbing' keeps them in and learns a collision weight."""
-    from irl_gym.features.highway import HighwayStyleFeatures
+    from irl_gym.highway.features import HighwayStyleFeatures
 
     dense = {"vehicles_count": 12, "duration": 8, "vehicles_density": 2.0}
     record_style("tailgating", episodes=2, seed=1, out=tmp_path / "dense", env_config=dense, progress=False)  # no demo crashes
@@ -185,9 +186,9 @@ def test_policy_candidates_join_each_demos_candidates(tmp_path):
     """An agent given as a policy candidate drives from every demo's start; each drive joins that demo's
     candidates (one more per demo), and the report's margin is the learned reward's return of the demo
     minus that of the agent's drive, recomputed here from an independent drive of the same agent."""
-    from irl_gym.agents import agent_env_config, load_policy, save_bc_agent
+    from irl_gym.highway.agents import agent_env_config, load_policy, save_bc_agent
     from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.features.highway import HighwayStyleFeatures
+    from irl_gym.highway.features import HighwayStyleFeatures
     from irl_gym.highway.env import make_highway_env
 
     cfg_env = {"vehicles_count": 8, "duration": 8}
@@ -205,7 +206,7 @@ def test_policy_candidates_join_each_demos_candidates(tmp_path):
     env, policy = make_highway_env(agent_env_config(tmp_path / "bc", env_config_of(demo_set))), load_policy(tmp_path / "bc")
 
     def replay(ep, actions):
-        return rollout({"env_config": env_config_of(demo_set), "seed": int(ep.seed), "options": ep.options, "features": style,
+        return rollout({"domain": HIGHWAY.name, "env_config": env_config_of(demo_set), "seed": int(ep.seed), "options": ep.options, "features": style,
                         "horizon": 8, "controller": {"kind": "actions", "actions": list(actions)}})
 
     drives = []

@@ -15,10 +15,11 @@ def test_mmp_step_is_eq_13_10_lecture_example():
 
 def test_margin_loss():
     lanes, speeds = np.array([0, 0, 1, 1]), np.array([2, 2, 2, 3])
-    assert mmp.margin_loss(lanes, speeds, lanes, speeds) == 0.0
-    assert mmp.margin_loss(np.array([0, 1, 1, 1]), speeds, lanes, speeds) == 0.25
+    sig = np.stack([lanes, speeds], axis=1)  # (H, 2) signature rows: lane, speed bin
+    assert mmp.margin_loss(sig, sig) == 0.0
+    assert mmp.margin_loss(np.stack([np.array([0, 1, 1, 1]), speeds], axis=1), sig) == 0.25
     with pytest.raises(ValueError, match="horizon"):
-        mmp.margin_loss(lanes[:3], speeds[:3], lanes, speeds)
+        mmp.margin_loss(sig[:3], sig)
 
 
 def _synthetic(rng, n=40, k=30, d=4, beta=1.0):

@@ -1,4 +1,5 @@
-"""Replace an env's reward with a learned reward model: single env, SB3 VecEnv and gymnasium vector env."""
+"""Replace an env's reward with a learned reward model: single env and gymnasium vector env (the SB3 ``VecEnv``
+form, :class:`wrappers.sb3.LearnedRewardVecEnv`, is in :mod:`wrappers.sb3` so that these need no SB3)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ from typing import Any, Generic, SupportsFloat, TypeVar
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from irl_gym.features import absorbing_features, make_feature_map
 from irl_gym.rewards import RewardModel, load_reward, reward_from_dict
@@ -19,7 +19,7 @@ ObsType = TypeVar("ObsType")
 ActType = TypeVar("ActType")
 
 
-def _as_model(reward: Any) -> RewardModel:
+def as_reward_model(reward: Any) -> RewardModel:
     if isinstance(reward, RewardModel):
         return reward
     if isinstance(reward, dict):
@@ -29,7 +29,7 @@ def _as_model(reward: Any) -> RewardModel:
     raise TypeError(f"reward must be a RewardModel, a reward file path or a to_dict() dict, got {type(reward).__name__}")
 
 
-def _resolve_features(reward: RewardModel, features: Any) -> Any:
+def resolve_features(reward: RewardModel, features: Any) -> Any:
     if features is None:
         if reward.feature_map is None:
             raise ValueError(
@@ -95,7 +95,7 @@ class LearnedReward(
         gamma: the agent's discount (for ``"absorbing"`` / ``"infeasible"``).
         horizon: the episode length in steps ``H`` (for ``"absorbing"``).
         scale: a positive factor on the reward the agent gets, terminal valuation included (default 1). It
-            leaves the optimal policy unchanged; :func:`irl_gym.agents.huber_reward_scale` uses it to keep
+            leaves the optimal policy unchanged; :func:`irl_gym.highway.agents.huber_reward_scale` uses it to keep
             returns inside the quadratic zone of DQN's Huber loss.
 
     ``info["features"]`` holds the step's feature vector, ``info["learned_reward"]`` the step's learned
@@ -116,7 +116,7 @@ class LearnedReward(
 
     def __init__(self, env: gym.Env[ObsType, ActType], reward: RewardModel | str | os.PathLike | dict, features: Any = None,
                  *, terminal: str = "plain", gamma: float = 1.0, horizon: int | None = None, scale: float = 1.0):
-        reward = _as_model(reward)
+        reward = as_reward_model(reward)
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be a positive number, got {scale!r}")
         if terminal not in TERMINAL_MODES:
@@ -135,7 +135,7 @@ class LearnedReward(
         self.reward_model = reward
         if isinstance(features, dict):
             features = make_feature_map(features)
-        self.features = _resolve_features(reward, features)
+        self.features = resolve_features(reward, features)
         self.terminal, self.gamma, self.horizon = terminal, float(gamma), horizon
         self.scale = float(scale)
         self._last_obs: Any = None
@@ -176,62 +176,10 @@ class LearnedReward(
         return obs, r * self.scale, terminated, truncated, info
 
 
-def _batch_features(features: Any, obs: np.ndarray, acts: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+def batch_features(features: Any, obs: np.ndarray, acts: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
     if hasattr(features, "batch"):
         return features.batch(obs, acts, next_obs)
     return np.stack([features(o, a, n) for o, a, n in zip(obs, acts, next_obs)])
-
-
-class LearnedRewardVecEnv(VecEnvWrapper):
-    """SB3 ``VecEnv`` form of :class:`LearnedReward`: one batched reward call per step.
-
-    Features come from ``info["features"]`` when the sub-envs are wrapped in :class:`ComputeFeatures`
-    (needed for maps that read the simulator state, which lives in the worker processes); otherwise from
-    the observations, using ``info["terminal_observation"]`` as ``s'`` on the step an episode ends (SB3
-    auto-resets, so the returned observation is already the next episode's first).
-
-    Args:
-        venv: the SB3 vector env.
-        reward: the reward model.
-        features: the feature map for the observation path (default: from ``reward.feature_map``); not
-            used when the sub-envs report ``info["features"]``.
-    """
-
-    def __init__(self, venv: VecEnv, reward: RewardModel, features: Any = None):
-        super().__init__(venv)
-        self.reward_model = _as_model(reward)
-        self._features = features
-        self._resolved: Any = None
-        self._last_obs: np.ndarray | None = None
-        self._actions: np.ndarray | None = None
-
-    def reset(self):
-        obs = self.venv.reset()
-        self._last_obs = obs
-        return obs
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
-        self.venv.step_async(actions)
-
-    def step_wait(self):
-        obs, env_rewards, dones, infos = self.venv.step_wait()
-        if all("features" in info for info in infos):
-            phi = np.stack([info["features"] for info in infos])
-        else:
-            if self._resolved is None:
-                self._resolved = _resolve_features(self.reward_model, self._features)
-            next_obs = np.array(obs, copy=True)
-            for i, (done, info) in enumerate(zip(dones, infos)):
-                if done and info.get("terminal_observation") is not None:
-                    next_obs[i] = info["terminal_observation"]
-            phi = _batch_features(self._resolved, self._last_obs, self._actions, next_obs)
-        rewards = self.reward_model(phi).astype(np.float32)
-        for info, er, r in zip(infos, env_rewards, rewards):
-            info["env_reward"] = float(er)
-            info["learned_reward"] = float(r)
-        self._last_obs = obs
-        return obs, rewards, dones, infos
 
 
 class LearnedRewardVectorEnv(gym.vector.VectorWrapper):
@@ -244,7 +192,7 @@ class LearnedRewardVectorEnv(gym.vector.VectorWrapper):
 
     def __init__(self, env: gym.vector.VectorEnv, reward: RewardModel, features: Any = None):
         super().__init__(env)
-        self.reward_model = _as_model(reward)
+        self.reward_model = as_reward_model(reward)
         self._features = features
         self._resolved: Any = None
         self._last_obs: np.ndarray | None = None
@@ -264,12 +212,12 @@ class LearnedRewardVectorEnv(gym.vector.VectorWrapper):
             phi = np.asarray(info["features"], dtype=np.float64)
         else:
             if self._resolved is None:
-                self._resolved = _resolve_features(self.reward_model, self._features)
+                self._resolved = resolve_features(self.reward_model, self._features)
             next_obs = np.array(obs, copy=True)
             if self._same_step and "final_obs" in info:
                 for i in np.flatnonzero(info.get("_final_obs", np.zeros(len(obs), bool))):
                     next_obs[i] = info["final_obs"][i]
-            phi = _batch_features(self._resolved, self._last_obs, np.asarray(actions), next_obs)
+            phi = batch_features(self._resolved, self._last_obs, np.asarray(actions), next_obs)
         rewards = self.reward_model(phi)
         if not self._same_step:
             rewards = np.where(self._was_done, 0.0, rewards)  # reset steps carry no transition

@@ -1,4 +1,8 @@
-"""Gymnasium environments shipped with irl-gym, registered on import of :mod:`irl_gym`."""
+"""Gymnasium environments shipped with irl-gym, registered on import of :mod:`irl_gym`.
+
+highway-env's ids (``highway-v0``, ``highway-fast-v0``, ...) are registered by :mod:`irl_gym.highway` (which
+imports highway-env), not here: the core imports no domain.
+"""
 
 import gymnasium as gym
 
@@ -11,5 +15,3 @@ def _register(env_id: str, entry_point: str, **kwargs) -> None:
 _register("irl_gym/TerrainGrid-v0", "irl_gym.envs.terrain:TerrainGridEnv")
 _register("irl_gym/PointMass-v0", "irl_gym.envs.point_mass:PointMassEnv")
 
-# highway-env registers highway-v0, highway-fast-v0, ... on import (gymnasium 1.x has no plugin autoload).
-import highway_env  # noqa: E402,F401

@@ -5,6 +5,11 @@ dict that rebuilds it through :func:`make_feature_map`), and ``__call__(obs, act
 returning a ``(dim,) float64`` vector for one transition. Maps that read the simulator state (highway)
 take the unwrapped env through ``env``; maps with per-episode memory implement ``reset(env, obs)``; maps
 whose terminal states look different afterwards implement ``absorbing(phi)`` (:func:`absorbing_features`).
+
+Domain packages register their maps with :func:`register_feature_map` and declare them as the package's
+``irl_gym.feature_maps`` entry points (name: the kind, value: the module that registers it), so that
+:func:`make_feature_map` finds a recorded kind without the core importing any domain (highway's maps live
+in :mod:`irl_gym.highway.features`).
 """
 
 from irl_gym.features.base import (
@@ -17,19 +22,9 @@ from irl_gym.features.base import (
 
 __all__ = [
     "FeatureMap",
-    "HighwayFeatures",
-    "HighwayMeasurements",
-    "HighwayStyleFeatures",
     "ObservationActionFeatures",
     "absorbing_features",
     "make_feature_map",
     "register_feature_map",
 ]
 
-
-def __getattr__(name):  # lazy: highway-env is imported only when a highway map is asked for
-    if name in ("HighwayFeatures", "HighwayMeasurements", "HighwayStyleFeatures"):
-        from irl_gym.features import highway
-
-        return getattr(highway, name)
-    raise AttributeError(f"module 'irl_gym.features' has no attribute {name!r}")

@@ -7,6 +7,8 @@ from typing import Any, Callable, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from irl_gym.plugins import FEATURE_MAP_ENTRY_POINTS, load_plugin
+
 _REGISTRY: dict[str, Callable[..., "FeatureMap"]] = {}
 
 
@@ -46,7 +48,7 @@ def absorbing_features(feature_map: Any, phi: np.ndarray) -> np.ndarray:
     A terminal state (e.g. a crash) is valued as absorbing to the horizon, by the IRL learners (padding
     crashed candidates) and by :class:`wrappers.LearnedReward` (``terminal="absorbing"``). What the world
     looks like there is the feature map's business: a map may define ``absorbing(phi)`` (highway: the
-    crashed car has braked to a stop, see :class:`irl_gym.features.highway.HighwayFeatures`); without it
+    crashed car has braked to a stop, see :class:`irl_gym.highway.features.HighwayFeatures`); without it
     the terminal step's features repeat.
     """
     fn = getattr(feature_map, "absorbing", None)
@@ -71,15 +73,9 @@ def make_feature_map(config: dict[str, Any]) -> FeatureMap:
     """Rebuild a feature map from its ``config()`` dict."""
     if not isinstance(config, dict) or "kind" not in config:
         raise ValueError(f"feature-map config must be a dict with a 'kind' key, got {config!r}")
-    # Import the built-in maps lazily so their registration runs.
-    import irl_gym.features  # noqa: F401
-
-    for module in ("irl_gym.features.highway", "irl_gym.cioc.highway_features"):
-        try:
-            __import__(module)
-        except ImportError:
-            pass
     kind = config["kind"]
+    if kind not in _REGISTRY:
+        load_plugin(FEATURE_MAP_ENTRY_POINTS, kind)
     if kind not in _REGISTRY:
         raise ValueError(f"unknown feature-map kind {kind!r}; known kinds: {sorted(_REGISTRY)}")
     kwargs = {k: v for k, v in config.items() if k != "kind"}

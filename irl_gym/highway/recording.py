@@ -30,7 +30,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_recorder(job: dict[str, Any]):
-    from irl_gym.features.highway import HighwayFeatures, HighwayMeasurements
+    from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
     from wrappers import RecordDemonstrations
 
     key = f"{job['parts_dir']}:{os.getpid()}"
@@ -181,7 +181,7 @@ def record_style(
 
     # Import the recorder (and, through `wrappers`, torch) here: forked workers then inherit the modules
     # instead of each paying seconds of imports.
-    import irl_gym.features.highway  # noqa: F401
+    import irl_gym.highway.features  # noqa: F401
     import wrappers  # noqa: F401
 
     if style not in STYLES:

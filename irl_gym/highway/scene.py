@@ -151,3 +151,9 @@ def lane_view(road, ego, lane_index) -> LaneView:
         elif ds < 0 and gap < behind[0]:
             behind = (float(gap), float(np.dot(other.velocity, direction)))
     return LaneView(ahead[0], ahead[1], behind[0], behind[1], alongside)
+
+
+def ego_signature(u) -> tuple[int, int]:
+    """(lane index, target-speed index) of the ego vehicle of an unwrapped highway env."""
+    ego = u.vehicle
+    return int(ego.lane_index[2]), int(getattr(ego, "speed_index", 0))

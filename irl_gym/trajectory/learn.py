@@ -1,16 +1,18 @@
-"""Learn a reward from highway demonstrations: candidate sets, MaxEnt or MMP, constraint generation.
+"""Learn a reward from demonstrations by trajectory-level MaxEnt or MMP: candidate sets, constraint generation.
 
-The pipeline, for demonstrations recorded with a feature map (e.g. ``irl-gym record``):
+Works in any env family that a :class:`~irl_gym.trajectory.domain.TrajectoryDomain` describes (an env
+factory, a per-step signature, proposal controllers, a planner, agent drives); highway-env's is
+:data:`irl_gym.highway.domain.HIGHWAY`. For demonstrations recorded with a feature map and reset seeds:
 
 1. replay every demo from its reset seed with the feature map to learn over (``LearnConfig.features``,
    default the recorded one; then the replay is checked to reproduce the recorded features);
-2. roll out a library of proposal controllers from each demo's start state (style experts with varied
-   parameters, randomised drivers, perturbed replays of the demo's actions, random actions), cached on
-   disk by (env config, seed, controller, feature map, horizon) and run in worker processes;
+2. roll out the domain's proposal controllers from each demo's start state (highway: style experts with
+   varied parameters, randomised drivers, perturbed replays of the demo's actions, random actions), cached on
+   disk by (domain, env config, seed, controller, feature map, horizon) and run in worker processes;
 3. fit the cost (MaxEnt: L-BFGS on the convex likelihood; MMP: subgradient eq. 13.10) over each demo's
    support — with ``crash="infeasible"`` (default) its crash-free candidates only;
-4. for ``rounds`` rounds, plan from each demo's start under the current cost (MMP: loss-augmented) with
-   beam search, add the plans to the candidate sets and refit (constraint generation).
+4. for ``rounds`` rounds, plan from each demo's start under the current cost (MMP: loss-augmented) with the
+   domain's planner, add the plans to the candidate sets and refit (constraint generation).
 
 With ``LearnConfig.policy_candidates`` (agent directories, e.g. SB3 agents trained on an earlier reward), each
 policy also drives from every demo's start state and its trajectory joins that demo's candidates: the
@@ -32,9 +34,11 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from irl_gym.demos import Demonstrations, DemonstrationError
+from irl_gym.features.base import make_feature_map
 from irl_gym.parallel import parallel_map
 from irl_gym.rewards import LinearReward, NeuralReward, RewardModel
 from irl_gym.trajectory import maxent, mmp
+from irl_gym.trajectory.domain import TrajectoryDomain, domain_for_env, resolve_domain
 from irl_gym.trajectory.rollout import Trajectory, cached_plan, cached_rollout
 
 ALGOS = ("maxent", "mmp")
@@ -51,7 +55,7 @@ class LearnConfig:
         rounds: constraint-generation rounds (plans under the current cost join the candidate sets).
         beam: beam width of the constraint-generation planner.
         reserve: safe nodes the planner keeps beside its beam (dead-end avoidance, see
-            :mod:`irl_gym.trajectory.planner`).
+            :mod:`irl_gym.highway.planner`).
         beta: MaxEnt rationality.
         l2: MaxEnt L2 regularisation (standardised weights).
         lam / alpha / schedule / iterations: MMP regulariser, step size, step schedule, steps per fit.
@@ -66,8 +70,8 @@ class LearnConfig:
         features: a feature-map config (``make_feature_map`` dict, e.g. ``{"kind": "highway_style"}``) to
             learn over instead of the one the demos were recorded with (the demos are replayed from their
             seeds, so any map over the simulator state works); ``None``: the recorded map.
-        policy_candidates: agent directories (SB3 agents, BC policies, ``expert:STYLE``: anything
-            :func:`irl_gym.agents.load_policy` loads) that drive from each demo's start state, deterministically,
+        policy_candidates: agent directories (for highway: SB3 agents, BC policies, ``expert:STYLE``, anything
+            :func:`irl_gym.highway.agents.load_policy` loads) that drive from each demo's start state, deterministically,
             in the learner's traffic with the observation they were trained on; each drive joins the demo's
             candidates (replayed from its actions, like every candidate). ``()`` (default): none.
         crash: how a crash (terminal step) counts. ``"infeasible"`` (default): the demonstrators never crash,
@@ -77,6 +81,8 @@ class LearnConfig:
             crash-free one completes. ``"absorbing"``: crashed candidates stay in, valued as their absorbing
             state to the horizon (:func:`irl_gym.features.absorbing_features`), and the cost must learn to
             avoid crashes from the demos alone.
+        domain: the :class:`~irl_gym.trajectory.domain.TrajectoryDomain` as ``"module:attribute"``; ``None``
+            (default): the installed domain for the dataset's env id (:func:`~irl_gym.trajectory.domain.domain_for_env`).
     """
 
     algo: str = "maxent"
@@ -100,6 +106,7 @@ class LearnConfig:
     features: dict | None = None
     crash: str = "infeasible"
     policy_candidates: tuple[str, ...] = ()
+    domain: str | None = None
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -157,50 +164,15 @@ def env_config_of(demos: Demonstrations) -> dict | None:
         return None
 
 
-def observation_of(demos: Demonstrations) -> dict | None:
-    """The observation config the demos were recorded with: the env spec's (the full config the recorder's env
-    was made with), else the one :func:`env_config_of` resolves to; ``None`` when the dataset records neither."""
+def env_id_of(demos: Demonstrations) -> str | None:
+    """The env id of the dataset's env spec (``None`` when it records none)."""
     spec = demos.metadata.get("env_spec")
-    if spec:
-        try:
-            obs = (json.loads(spec).get("kwargs", {}).get("config") or {}).get("observation")
-        except (TypeError, json.JSONDecodeError, AttributeError):
-            obs = None
-        if obs is not None:
-            return obs
-    if demos.metadata.get("irl_gym", {}).get("env_config") is not None:
-        from irl_gym.highway.env import observation_config
-
-        return observation_config(env_config_of(demos))
-    return None
-
-
-def proposal_library(demo_actions: np.ndarray, k: int, rng: np.random.Generator) -> list[dict]:
-    """``k`` controller specs: style experts (default and varied), randomised drivers, perturbed replays
-    of the demo and random action sequences (roughly 3 : 3 : 3 : 1)."""
-    from irl_gym.highway.experts import STYLES, LANE_CHOICES, style_params, vary_params
-
-    specs: list[dict] = []
-    for style in STYLES:  # the three default experts, noise-free
-        specs.append({"kind": "expert", "style": style, "params": None, "noise": 0.0, "seed": 0})
-    n_rest = max(k - len(specs), 0)
-    kinds = ["varied", "driver", "perturbed", "varied", "driver", "perturbed", "perturbed", "varied", "driver", "random"]
-    for j in range(n_rest):
-        kind = kinds[j % len(kinds)]
-        s = int(rng.integers(2**31))
-        if kind == "varied":
-            style = STYLES[j % 3]
-            p = vary_params(style_params(style), rng, scale=0.3)
-            specs.append({"kind": "expert", "style": style, "params": p.to_dict(), "noise": float(rng.choice([0.0, 0.05, 0.1])), "seed": s})
-        elif kind == "driver":  # an IDM/MOBIL-like driver with random speed, headway, gaps and lane preference
-            base = style_params(STYLES[int(rng.integers(3))])
-            p = vary_params(base, rng, scale=0.5).to_dict() | {"lane_choice": LANE_CHOICES[int(rng.integers(3))]}
-            specs.append({"kind": "expert", "style": "custom", "params": p, "noise": 0.05, "seed": s})
-        elif kind == "perturbed":
-            specs.append({"kind": "perturbed", "actions": [int(a) for a in demo_actions], "p": float(rng.choice([0.1, 0.2, 0.35, 0.5])), "seed": s})
-        else:
-            specs.append({"kind": "random", "seed": s})
-    return specs[:k]
+    if not spec:
+        return None
+    try:
+        return json.loads(spec).get("id")
+    except (TypeError, json.JSONDecodeError, AttributeError):
+        return None
 
 
 def _dedupe(trajs: list[Trajectory]) -> list[Trajectory]:
@@ -213,44 +185,83 @@ def _dedupe(trajs: list[Trajectory]) -> list[Trajectory]:
     return out
 
 
-def policy_actions(agent: str, demos: Demonstrations, env_config: dict | None, horizon: int) -> list[tuple[list[int], list[tuple[int, int]]]]:
-    """The actions ``agent`` takes, deterministically, from each demo's start state (its reset seed and
-    options) in ``env_config``'s traffic, seen through the observation the agent was trained on
-    (:func:`irl_gym.agents.agent_env_config`), for up to ``horizon`` steps or its episode's end; with each
-    drive the ego's (lane, target-speed index) after every step, to check its replay by.
+def _check_inputs(demos: Demonstrations, cfg: LearnConfig) -> tuple[dict, list[str]]:
+    """The feature-map config to learn over and its names; raises :class:`DemonstrationError` on bad demos."""
+    if len(demos) == 0:
+        raise DemonstrationError("learn: no demonstrations")
+    recorded = demos.feature_map_config
+    if cfg.features is None and (recorded is None or demos[0].features is None):
+        raise DemonstrationError("learn: the demonstrations carry no features / feature-map config; record them with "
+                                 "features=... or pass LearnConfig(features=<feature-map config>)")
+    if any(ep.seed is None for ep in demos):
+        raise DemonstrationError("learn: every episode needs its reset seed to replay its start state")
+    if cfg.features is not None:
+        return cfg.features, list(make_feature_map(cfg.features).names)
+    return recorded, list(demos.feature_names)
 
-    Raises:
-        ValueError: the agent's observation does not fit its env (:func:`irl_gym.agents.check_agent_observation`).
-    """
-    from irl_gym.agents import open_agent
-    from irl_gym.evaluation import _act
-    from irl_gym.trajectory.rollout import ego_signature
 
-    policy, env, _ = open_agent(agent, env_config, use_agent_config=False)
-    try:
-        out = []
-        for ep in demos:
-            obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
-            acts: list[int] = []
-            sig: list[tuple[int, int]] = []
-            if hasattr(policy, "reset") and not hasattr(policy, "predict"):
-                policy.reset(seed=int(ep.seed))
-            for _ in range(horizon):
-                a = int(np.asarray(_act(policy, obs, env)).reshape(-1)[0])
-                obs, _, term, trunc, _ = env.step(a)
-                acts.append(a)
-                sig.append(ego_signature(env.unwrapped))
-                if term or trunc:
-                    break
-            out.append((acts, sig))
-        return out
-    finally:
-        env.close()
+def _policy_drives(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, specs: list[list[dict]],
+                   env_cfg: dict | None, H: int) -> list[list[list[tuple]]]:
+    """Append each policy candidate's drive from every demo's start to that demo's specs (as ``actions``);
+    returns the drives' signatures, per agent and demo, to check their replays by."""
+    signatures = []
+    for agent in cfg.policy_candidates:  # after the library's draws: the proposals are the same with or without
+        drives = dom.drive(agent, demos, env_cfg, H)
+        for ss, (acts, _) in zip(specs, drives):
+            ss.append({"kind": "actions", "actions": acts})
+        signatures.append([sig for _, sig in drives])
+    return signatures
+
+
+def _check_policy_replays(cfg: LearnConfig, cands: list[list[Trajectory]], n_lib: list[int], signatures) -> None:
+    """A policy's drive, replayed from its actions, must be the drive (the same signature step by step)."""
+    for i, (cs, n) in enumerate(zip(cands, n_lib)):
+        for k, tr in enumerate(cs[n:]):
+            sig = [tuple(x) for x in signatures[k][i]]
+            replayed = [tuple(x) for x in tr.signature[: len(tr.actions)].tolist()]
+            if len(tr.actions) != len(sig) or replayed != sig:
+                raise RuntimeError(f"policy candidate {cfg.policy_candidates[k]!r}: its drive from demo {i}'s start "
+                                   f"replayed otherwise from its actions (the agent's env and the learner's differ in "
+                                   f"more than the observation)")
+
+
+def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Trajectory]], names: list[str], w,
+         neural: NeuralReward | None, H: int) -> maxent.FitResult:
+    """One fit of the cost over each demo's support (MaxEnt linear or neural, or MMP)."""
+    cand_phi = [np.stack([c.feature_sum for c in cs]) if cs else np.zeros((0, len(names))) for cs in support]
+    demo_phi = np.stack([r.feature_sum for r in replays])
+    if neural is not None:
+        return maxent.fit_maxent_neural(np.stack([r.features for r in replays]),
+                                        [np.stack([c.features for c in cs]) if cs else np.zeros((0, H, len(names)))
+                                         for cs in support], neural, beta=cfg.beta, seed=cfg.seed)
+    if cfg.algo == "maxent":
+        return maxent.fit_maxent(demo_phi, cand_phi, beta=cfg.beta, l2=cfg.l2, w0=w)
+    losses = [np.array([mmp.margin_loss(c.signature, r.signature) for c in cs]) for cs, r in zip(support, replays)]
+    return mmp.fit_mmp(demo_phi, cand_phi, losses, lam=cfg.lam, alpha=cfg.alpha, schedule=cfg.schedule,
+                       iterations=cfg.iterations, w0=w, margin_scale=cfg.margin_scale)
+
+
+def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, replays: list[Trajectory], rnd: int,
+               env_cfg: dict | None, fmap: dict, H: int, w, neural: NeuralReward | None) -> tuple[list[int], list[dict]]:
+    """Round ``rnd``'s demos to plan from (a rotating subset of ``plan_demos``) and their plan jobs."""
+    n_plan = len(demos) if cfg.plan_demos is None else min(cfg.plan_demos, len(demos))
+    subset = [(rnd * n_plan + j) % len(demos) for j in range(n_plan)]  # rotate through the demos
+    jobs = []
+    for i in subset:
+        ep, r = demos[i], replays[i]
+        pj = {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap,
+              "horizon": H, "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {}) \
+            | ({"crash": "infeasible"} if cfg.crash == "infeasible" else {})
+        pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
+        if cfg.algo == "mmp":
+            pj |= {"demo_signature": r.signature.tolist(), "margin_scale": cfg.margin_scale}
+        jobs.append(pj)
+    return subset, jobs
 
 
 def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress: bool = False,
           env_config: dict | None = None) -> tuple[RewardModel, LearnReport]:
-    """Learn a linear reward explaining ``demos`` (see the module docstring).
+    """Learn a reward explaining ``demos`` (see the module docstring).
 
     Args:
         demos: demonstrations recorded with a feature map and reset seeds.
@@ -260,68 +271,44 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
 
     Raises:
         DemonstrationError: no features, no feature-map config, or episodes without a reset seed.
+        ValueError: no trajectory domain for the dataset's env.
     """
     cfg = config or LearnConfig()
-    if len(demos) == 0:
-        raise DemonstrationError("learn: no demonstrations")
-    recorded = demos.feature_map_config
-    if cfg.features is None and (recorded is None or demos[0].features is None):
-        raise DemonstrationError("learn: the demonstrations carry no features / feature-map config; record them with "
-                                 "features=... or pass LearnConfig(features=<feature-map config>)")
-    fmap = cfg.features if cfg.features is not None else recorded
-    if any(ep.seed is None for ep in demos):
-        raise DemonstrationError("learn: every episode needs its reset seed to replay its start state")
+    fmap, names = _check_inputs(demos, cfg)
+    dom = resolve_domain(cfg.domain) if cfg.domain is not None else domain_for_env(env_id_of(demos))
     env_cfg = env_config if env_config is not None else env_config_of(demos)
     H = max(len(ep) for ep in demos)
-    if cfg.features is not None:
-        from irl_gym.features import make_feature_map
-
-        names = list(make_feature_map(fmap).names)
-    else:
-        names = list(demos.feature_names)
     rng = np.random.default_rng(cfg.seed)
     timings: dict[str, float] = {}
 
     def job(ep, controller):
-        return ({"env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "controller": controller,
-                 "features": fmap, "horizon": H}, cfg.cache_dir)
+        return ({"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options,
+                 "controller": controller, "features": fmap, "horizon": H}, cfg.cache_dir)
 
     # 1. replay the demos
     t0 = time.perf_counter()
     replays = parallel_map(cached_rollout, [job(ep, {"kind": "actions", "actions": ep.actions.astype(int).tolist()}) for ep in demos],
                            workers=cfg.workers, progress=progress, desc="replay demos", unit="demo")
-    same_map = fmap == recorded and demos[0].features is not None
+    same_map = fmap == demos.feature_map_config and demos[0].features is not None
     diff = max(float(np.max(np.abs(r.features[: len(ep)] - ep.features))) for r, ep in zip(replays, demos)) if same_map else 0.0
     if diff > 1e-6:
         warnings.warn(f"replaying the demos from their seeds differs from the recorded features by {diff:.3g}: "
                       "was the env config the same?", stacklevel=2)
-    # 2. proposal candidates
-    specs = [proposal_library(ep.actions, cfg.candidates, np.random.default_rng(rng.integers(2**31))) for ep in demos]
+    # 2. proposal candidates (and the policy candidates' drives)
+    specs = [dom.proposals(ep.actions, cfg.candidates, np.random.default_rng(rng.integers(2**31))) for ep in demos]
     n_lib = [len(ss) for ss in specs]
-    signatures: list[list[list[tuple[int, int]]]] = []  # per agent, per demo
-    for agent in cfg.policy_candidates:  # after the library's draws: the proposals are the same with or without
-        drives = policy_actions(agent, demos, env_cfg, H)
-        for ss, (acts, _) in zip(specs, drives):
-            ss.append({"kind": "actions", "actions": acts})
-        signatures.append([sig for _, sig in drives])
-    flat = [job(ep, s) for ep, ss in zip(demos, specs) for s in ss]
-    trajs = parallel_map(cached_rollout, flat, workers=cfg.workers, progress=progress, desc="candidates", unit="traj")
-    cands: list[list[Trajectory]] = []
-    i = 0
-    for ss, n in zip(specs, n_lib):
+    signatures = _policy_drives(dom, cfg, demos, specs, env_cfg, H)
+    trajs = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], workers=cfg.workers,
+                         progress=progress, desc="candidates", unit="traj")
+    cands, i = [], 0
+    for ss in specs:
         cands.append(trajs[i : i + len(ss)])
-        for k, tr in enumerate(cands[-1][n:]):  # a policy's drive, replayed from its actions, is the drive
-            sig = signatures[k][len(cands) - 1]
-            replayed = list(zip(tr.lanes[: len(tr.actions)].tolist(), tr.speed_bins[: len(tr.actions)].tolist()))
-            if len(tr.actions) != len(sig) or replayed != [tuple(x) for x in sig]:
-                raise RuntimeError(f"policy candidate {cfg.policy_candidates[k]!r}: its drive from demo {len(cands) - 1}'s start "
-                                   f"replayed otherwise from its actions (the agent's env and the learner's differ in "
-                                   f"more than the observation)")
         i += len(ss)
+    _check_policy_replays(cfg, cands, n_lib, signatures)
     policy_trajs = [[cs[n + k] for cs, n in zip(cands, n_lib)] for k in range(len(cfg.policy_candidates))]
     timings["rollouts_s"] = time.perf_counter() - t0
 
-    demo_phi = np.stack([r.feature_sum for r in replays])
+    # 3./4. fit, then plan and refit for each constraint-generation round
     report = LearnReport(cfg.algo, names, [], env_config=env_cfg)
     w = None
     neural = NeuralReward(names, hidden=cfg.hidden, feature_map=fmap, seed=cfg.seed) if cfg.reward == "neural" else None
@@ -332,37 +319,14 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
         support = [[c for c in cs if not c.terminated] if cfg.crash == "infeasible" and not r.terminated else cs
                    for cs, r in zip(cands, replays)]
-        cand_phi = [np.stack([c.feature_sum for c in cs]) if cs else np.zeros((0, len(names))) for cs in support]
-        if neural is not None:
-            fit = maxent.fit_maxent_neural(np.stack([r.features for r in replays]),
-                                           [np.stack([c.features for c in cs]) if cs else np.zeros((0, H, len(names)))
-                                            for cs in support], neural,
-                                           beta=cfg.beta, seed=cfg.seed)
-        elif cfg.algo == "maxent":
-            fit = maxent.fit_maxent(demo_phi, cand_phi, beta=cfg.beta, l2=cfg.l2, w0=w)
-        else:
-            losses = [np.array([mmp.margin_loss(c.lanes, c.speed_bins, r.lanes, r.speed_bins) for c in cs]) for cs, r in zip(support, replays)]
-            fit = mmp.fit_mmp(demo_phi, cand_phi, losses, lam=cfg.lam, alpha=cfg.alpha, schedule=cfg.schedule,
-                              iterations=cfg.iterations, w0=w, margin_scale=cfg.margin_scale)
+        fit = _fit(cfg, replays, support, names, w, neural, H)
         w = fit.cost_weights
         report.curves.append({"round": rnd, "objective": fit.objective, "gap": fit.gap, "converged": fit.converged,
                               "iterations": fit.iterations, "candidates": int(np.mean([len(c) for c in support]))})
         if rnd == cfg.rounds:
             break
         tp = time.perf_counter()
-        plan_jobs, planned = [], []
-        n_plan = len(demos) if cfg.plan_demos is None else min(cfg.plan_demos, len(demos))
-        subset = [(rnd * n_plan + j) % len(demos) for j in range(n_plan)]  # rotate through the demos
-        for i in subset:
-            ep, r = demos[i], replays[i]
-            planned.append(i)
-            pj = {"env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap, "horizon": H,
-                  "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {}) \
-                | ({"crash": "infeasible"} if cfg.crash == "infeasible" else {})
-            pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
-            if cfg.algo == "mmp":
-                pj |= {"demo_lanes": r.lanes.tolist(), "demo_speed_bins": r.speed_bins.tolist(), "margin_scale": cfg.margin_scale}
-            plan_jobs.append(pj)
+        planned, plan_jobs = _plan_jobs(dom, cfg, demos, replays, rnd, env_cfg, fmap, H, w, neural)
         plans = parallel_map(cached_plan, [(pj, cfg.cache_dir) for pj in plan_jobs], workers=cfg.workers,
                              progress=progress, desc=f"plans round {rnd + 1}", unit="plan")
         for i, p in zip(planned, plans):
@@ -374,14 +338,21 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     report.timings_s = timings
     report.replay_max_abs_diff = diff
     reward = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
-    for agent, drives in zip(cfg.policy_candidates, policy_trajs):
-        ok = [(r, d) for r, d in zip(replays, drives) if not d.terminated]
-        gap = float(np.mean([float(np.sum(reward(r.features))) - float(np.sum(reward(d.features))) for r, d in ok])) if ok else None
-        report.policy_candidates.append({"agent": agent, "drives": len(drives), "crashed": len(drives) - len(ok),
-                                         "demo_margin": gap})
+    report.policy_candidates = _policy_margins(cfg, reward, replays, policy_trajs)
     if cfg.crash == "infeasible":
         reward.crash_reward = crash_reward_of(reward, replays + [c for cs in support for c in cs])
     return reward, report
+
+
+def _policy_margins(cfg: LearnConfig, reward: RewardModel, replays: list[Trajectory], policy_trajs) -> list[dict]:
+    """Per policy candidate: its drives, how many crashed, and the mean learned-return margin of each demo
+    over the agent's crash-free drive from the same start."""
+    out = []
+    for agent, drives in zip(cfg.policy_candidates, policy_trajs):
+        ok = [(r, d) for r, d in zip(replays, drives) if not d.terminated]
+        gap = float(np.mean([float(np.sum(reward(r.features))) - float(np.sum(reward(d.features))) for r, d in ok])) if ok else None
+        out.append({"agent": agent, "drives": len(drives), "crashed": len(drives) - len(ok), "demo_margin": gap})
+    return out
 
 
 def crash_reward_of(reward: RewardModel, trajectories: list[Trajectory]) -> float:

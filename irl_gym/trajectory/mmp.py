@@ -12,8 +12,8 @@ loss-augmented plans joining the candidate sets each round) lives in :mod:`irl_g
 As in :mod:`~irl_gym.trajectory.maxent`, features are standardised per column before fitting; since the
 subgradient method is not monotone, the iterate with the lowest objective is returned.
 
-The margin :func:`margin_loss` is the fraction of steps at which a trajectory's (lane, speed bin) differs
-from the demo's at the same time step — 0 for the demo, growing as the trajectory strays from it.
+The margin :func:`margin_loss` is the fraction of steps at which a trajectory's signature (the domain's small
+state summary per step; highway: lane and speed bin) differs from the demo's at the same time step — 0 for the demo, growing as the trajectory strays from it.
 """
 
 from __future__ import annotations
@@ -23,12 +23,22 @@ import numpy as np
 from irl_gym.trajectory.maxent import FitResult, feature_scale
 
 
-def margin_loss(lanes: np.ndarray, speed_bins: np.ndarray, demo_lanes: np.ndarray, demo_speed_bins: np.ndarray) -> float:
-    """l(xi, xi_D): fraction of the ``H`` steps whose lane or target-speed bin differs from the demo's."""
-    lanes, speed_bins = np.asarray(lanes), np.asarray(speed_bins)
-    if lanes.shape != np.shape(demo_lanes):
-        raise ValueError(f"margin_loss: trajectories must share the horizon, got {lanes.shape} and {np.shape(demo_lanes)}")
-    return float(np.mean((lanes != demo_lanes) | (speed_bins != demo_speed_bins)))
+def margin_loss(signature: np.ndarray, demo_signature: np.ndarray) -> float:
+    """l(xi, xi_D): fraction of the ``H`` steps whose signature row (``(H, k)``, highway: lane and target-speed
+    bin) differs from the demo's at the same step.
+
+    Example:
+        >>> margin_loss(np.array([[0, 1], [1, 1]]), np.array([[0, 1], [0, 1]]))
+        0.5
+    """
+    sig, demo = np.asarray(signature), np.asarray(demo_signature)
+    if sig.ndim == 1:
+        sig = sig[:, None]
+    if demo.ndim == 1:
+        demo = demo[:, None]
+    if sig.shape != demo.shape:
+        raise ValueError(f"margin_loss: trajectories must share the horizon and signature size, got {sig.shape} and {demo.shape}")
+    return float(np.mean(np.any(sig != demo, axis=1)))
 
 
 def mmp_step(w: np.ndarray, phi_demo: np.ndarray, phi_star: np.ndarray, alpha: float, lam: float) -> np.ndarray:

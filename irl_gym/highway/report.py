@@ -18,12 +18,12 @@ import numpy as np
 def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathlib.Path, fps: int = 4, max_steps: int | None = None,
               name: str | None = None) -> pathlib.Path:
     """Drive ``policy`` (``predict`` or ``(obs, env)``) from ``seed`` with rendering and write a GIF. A policy whose
-    observation space differs in shape from the env's is refused (:func:`irl_gym.agents.check_agent_observation`;
+    observation space differs in shape from the env's is refused (:func:`irl_gym.highway.agents.check_agent_observation`;
     ``name``: the agent named in that error, default the GIF's path)."""
     import imageio.v2 as imageio
 
-    from irl_gym.agents import check_agent_observation
-    from irl_gym.evaluation import _act
+    from irl_gym.highway.agents import check_agent_observation
+    from irl_gym.highway.metrics import _act
     from irl_gym.highway.env import make_highway_env
 
     env = make_highway_env(env_config, render_mode="rgb_array")

@@ -1,18 +1,18 @@
 """CIOC on highway: learn a style reward from continuous demos, re-optimise it, compare styles.
 
-Pipeline (all under :func:`~irl_gym.cioc.highway_demos.demo_kinematics`, other cars replaying their
+Pipeline (all under :func:`~irl_gym.highway.cioc.demos.demo_kinematics`, other cars replaying their
 recording):
 
 1. :func:`style_windows`: record ``StyleExpert`` scenes and cut them into demo windows.
 2. :func:`fit_highway`: linear CIOC (:class:`~irl_gym.cioc.linear.LinearCIOC`) on the smooth
-   features of :mod:`~irl_gym.cioc.highway_features`, with a small L2 prior ``−½ λ‖θ‖²`` (a
+   features of :mod:`~irl_gym.highway.cioc.features`, with a small L2 prior ``−½ λ‖θ‖²`` (a
    deterministic expert that never steers makes some lateral weights otherwise unbounded).
 3. :func:`reoptimise`: trajectory optimisation of the learned reward from held-out starts (initial
    actions: hold speed, no steering), and :func:`style_episodes` turns the results into episodes for
-   :func:`irl_gym.evaluation.style_metrics`.
+   :func:`irl_gym.highway.metrics.style_metrics`.
 4. :func:`evaluate_styles`: steps 1–3 for the three styles, with the nearest expert of each.
 5. :func:`to_linear_reward`: an :class:`irl_gym.rewards.LinearReward` over
-   :class:`~irl_gym.cioc.highway_features.SmoothHighwayFeatures` for ``LearnedReward`` / SB3.
+   :class:`~irl_gym.highway.cioc.features.SmoothHighwayFeatures` for ``LearnedReward`` / SB3.
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from irl_gym.cioc.highway_demos import HighwayScene, demo_kinematics, record_scene, scene_windows, trajectory_episode
-from irl_gym.cioc.highway_features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
+from irl_gym.highway.cioc.demos import HighwayScene, demo_kinematics, record_scene, scene_windows, trajectory_episode
+from irl_gym.highway.cioc.features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
 from irl_gym.cioc.laplace import Demo
 from irl_gym.cioc.linear import LinearCIOC, linear_reward
 from irl_gym.cioc.result import CIOCResult
 from irl_gym.cioc.trajopt import optimize_actions
+from irl_gym.highway.experts import STYLES
 
 Window = tuple[Demo, np.ndarray]
 """A demo and the other cars ``(T, n, 3)`` along it."""
@@ -55,10 +56,10 @@ class _L2LinearCIOC(LinearCIOC):
 
 
 def fit_highway(windows: Sequence[Window], l2: float = 1e-2, **fit_kwargs) -> CIOCResult:
-    """Linear CIOC on :data:`~irl_gym.cioc.highway_features.FEATURE_NAMES`.
+    """Linear CIOC on :data:`~irl_gym.highway.cioc.features.FEATURE_NAMES`.
 
     Args:
-        windows: from :func:`style_windows` (or :func:`~irl_gym.cioc.highway_demos.scene_windows`).
+        windows: from :func:`style_windows` (or :func:`~irl_gym.highway.cioc.demos.scene_windows`).
         l2: prior weight ``λ >= 0`` per demo (the penalty is ``½ λ N ‖θ‖²``).
         **fit_kwargs: passed to :meth:`LinearCIOC.fit`.
     """
@@ -90,7 +91,7 @@ def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50
     """Ego states ``(T, 4)`` per window maximising the learned reward from the window's start.
 
     ``result``: a linear fit (:func:`fit_highway`) or a GP fit
-    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). Newton from the three :func:`initial_actions`
+    (:func:`~irl_gym.highway.cioc.gp.fit_highway_gp`). Newton from the three :func:`initial_actions`
     starts; the local optimum with the highest learned reward is kept. The other cars replay their
     recording.
     """
@@ -98,7 +99,7 @@ def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50
     out = []
     for demo, others in windows:
         if result.gp is not None:
-            from irl_gym.cioc.highway_gp import gp_window_reward
+            from irl_gym.highway.cioc.gp import gp_window_reward
 
             reward = gp_window_reward(result, others)
         else:
@@ -119,7 +120,7 @@ def window_loglik(result: CIOCResult, windows: Sequence[Window]) -> torch.Tensor
         cioc = LinearCIOC(demo_kinematics(), [scene_features(o) for _, o in windows], demos, feature_names=FEATURE_NAMES)
         return cioc.loglik(result.weights)
     from irl_gym.cioc.gp import GPCIOC
-    from irl_gym.cioc.highway_gp import _split
+    from irl_gym.highway.cioc.gp import _split
 
     parts = [_split(o, result.feature_names) for _, o in windows]
     cioc = GPCIOC(demo_kinematics(), [p[0] for p in parts], demos, linear_features=[p[1] for p in parts], num_inducing=2)
@@ -153,7 +154,6 @@ def to_linear_reward(result: CIOCResult, features: SmoothHighwayFeatures | None 
     return LinearReward(result.weights.numpy(), FEATURE_NAMES, features.config())
 
 
-STYLES = ("aggressive", "evasive", "tailgating")
 
 
 def evaluate_styles(
@@ -171,18 +171,18 @@ def evaluate_styles(
     """Fit each style on ``train_seeds`` scenes, re-optimise it from ``test_seeds`` windows' starts.
 
     ``reward``: ``"linear"`` (:func:`fit_highway`) or ``"gp"``
-    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`). ``scenes``: optional ``{(style, seed):
-    HighwayScene}`` already recorded (e.g. loaded with :func:`~irl_gym.cioc.highway_demos.load_scene`);
+    (:func:`~irl_gym.highway.cioc.gp.fit_highway_gp`). ``scenes``: optional ``{(style, seed):
+    HighwayScene}`` already recorded (e.g. loaded with :func:`~irl_gym.highway.cioc.demos.load_scene`);
     missing ones are recorded. ``gp_kwargs``: passed to ``fit_highway_gp`` (e.g. ``beta=None`` for the
     fit without capacity selection); its selection folds are the ``train_seeds`` scenes.
 
     Returns ``{"fits": {style: CIOCResult}, "experts": {style: StyleMetrics of the held-out demos},
     "learned": {style: StyleMetrics of the re-optimised trajectories}, "nearest": {style: (name,
-    {expert: distance})}}`` (:func:`irl_gym.comparison.nearest_expert`, default style keys); the
+    {expert: distance})}}`` (:func:`irl_gym.highway.comparison.nearest_expert`, default style keys); the
     experts are all three styles whichever ``styles`` are fitted.
     """
-    from irl_gym.comparison import nearest_expert
-    from irl_gym.evaluation import style_metrics
+    from irl_gym.highway.comparison import nearest_expert
+    from irl_gym.highway.metrics import style_metrics
 
     if reward not in ("linear", "gp"):
         raise ValueError(f"reward must be 'linear' or 'gp', got {reward!r}")
@@ -197,7 +197,7 @@ def evaluate_styles(
         return out
 
     if reward == "gp":
-        from irl_gym.cioc.highway_gp import fit_highway_gp as fit
+        from irl_gym.highway.cioc.gp import fit_highway_gp as fit
     else:
         fit = fit_highway
     fits, experts, learned = {}, {}, {}

@@ -2,8 +2,8 @@
 
 - :func:`heldout_likelihood`: mean log-likelihood and rank of held-out demos among their candidates.
 - :func:`planner_episodes`: plan with the (loss-free) beam search under the learned cost from each seed,
-  then replay the plans through :func:`irl_gym.evaluation.rollout_episodes` to get measured episodes for
-  :func:`irl_gym.evaluation.style_metrics`. The env is deterministic given seed and actions, so the
+  then replay the plans through :func:`irl_gym.highway.metrics.rollout_episodes` to get measured episodes for
+  :func:`irl_gym.highway.metrics.style_metrics`. The env is deterministic given seed and actions, so the
   replay is exactly the planned trajectory.
 """
 
@@ -13,7 +13,8 @@ import numpy as np
 
 from irl_gym.parallel import parallel_map
 from irl_gym.rewards import LinearReward, RewardModel
-from irl_gym.trajectory.planner import plan
+from irl_gym.highway.domain import HIGHWAY
+from irl_gym.highway.planner import plan
 
 
 class _OpenLoop:
@@ -35,10 +36,10 @@ def plan_actions(reward: RewardModel, seeds, *, env_config: dict | None, horizon
                  reserve: int = 0, crash: str = "absorbing", workers: int = 1, progress: bool = False) -> list[list[int]]:
     """Beam-search plans (action lists) under ``reward`` (cost = -reward) from each seed (``reserve``: safe
     nodes kept beside the beam; ``crash``: ``"absorbing"`` or ``"infeasible"``; see
-    :mod:`irl_gym.trajectory.planner`)."""
+    :mod:`irl_gym.highway.planner`)."""
     if reward.feature_map is None:
         raise ValueError("planner evaluation needs a reward with its feature-map config")
-    jobs = [{"env_config": env_config, "seed": int(s), "options": None, "features": reward.feature_map,
+    jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(s), "options": None, "features": reward.feature_map,
              "horizon": int(horizon), "reward": reward.to_dict(), "beam": beam}
             | ({"reserve": int(reserve)} if reserve else {}) | ({"crash": crash} if crash != "absorbing" else {})
             for s in seeds]
@@ -49,7 +50,7 @@ def planner_episodes(reward: RewardModel, seeds, *, env_config: dict | None = No
                      beam: int = 3, reserve: int = 0, crash: str = "absorbing", workers: int = 1,
                      progress: bool = False) -> list:
     """Measured episodes of the planner driving under ``reward`` from each seed."""
-    from irl_gym.evaluation import rollout_episodes
+    from irl_gym.highway.metrics import rollout_episodes
     from irl_gym.highway.env import make_highway_env
 
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=horizon, beam=beam, reserve=reserve,

@@ -2,7 +2,7 @@
 
 Every finished training episode: its learned and env returns (``rollout/ep_learned_return``,
 ``rollout/ep_env_return``, ``rollout/ep_crashed``). Every ``eval_every`` steps: the current policy driven
-deterministically from held-out seeds, scored with :func:`irl_gym.evaluation.style_metrics`
+deterministically from held-out seeds, scored with :func:`irl_gym.highway.metrics.style_metrics`
 (``eval/<metric>``) and the learned return. Everything goes to SB3's logger (tensorboard when enabled).
 """
 
@@ -52,7 +52,7 @@ class StyleEvalCallback(BaseCallback):
         return True
 
     def evaluate(self) -> dict:
-        from irl_gym.evaluation import rollout_episodes, style_metrics
+        from irl_gym.highway.metrics import rollout_episodes, style_metrics
         from irl_gym.features import make_feature_map
         from irl_gym.highway.env import make_highway_env
 

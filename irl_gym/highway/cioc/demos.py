@@ -9,7 +9,7 @@ commands up to ±π/3 rad and beyond ±5 m/s²) the recorded actions reproduce t
 
 :func:`scene_windows` cuts a scene into CIOC demos (the other cars follow their recording, as in
 Levine & Koltun 2012); :func:`trajectory_episode` turns an ego trajectory among recorded cars into an
-episode with the measurements :func:`irl_gym.evaluation.style_metrics` reads.
+episode with the measurements :func:`irl_gym.highway.metrics.style_metrics` reads.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from irl_gym.cioc.highway import HighwayKinematics, ego_state
+from irl_gym.highway.cioc.dynamics import HighwayKinematics, ego_state
 from irl_gym.cioc.laplace import Demo
 
 CAR_LENGTH_M = 5.0
@@ -112,7 +112,7 @@ def scene_windows(scene: HighwayScene, horizon: int, stride: int | None = None) 
 
 @dataclass(frozen=True)
 class TrajectoryEpisode:
-    """An episode built from a trajectory, readable by :func:`irl_gym.evaluation.style_metrics`."""
+    """An episode built from a trajectory, readable by :func:`irl_gym.highway.metrics.style_metrics`."""
 
     measurements: np.ndarray
     measurement_names: tuple[str, ...]

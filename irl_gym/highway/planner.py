@@ -8,6 +8,8 @@ the ``beam`` cheapest nodes by accumulated cost
 
     sum_t [ w.phi_t - margin_scale * l_t ],   l_t = 1[(lane_t, speed_bin_t) != demo's at t] / H
 
+(the demo's per-step (lane, speed bin) signature comes as the job's ``demo_signature``)
+
 (``l`` only in loss-augmented mode). A node that terminates (crash) is completed at once, the absorbing state's
 features (:func:`irl_gym.features.absorbing_features`) paid to the horizon, as in :mod:`irl_gym.trajectory.rollout`.
 Nodes with the same ego (lane, speed bin, position to 0.5 m) are merged, keeping the cheaper.
@@ -31,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from irl_gym.features.base import absorbing_features
-from irl_gym.trajectory.rollout import Trajectory, ego_signature, get_env, pad, pad_features
+from irl_gym.highway.scene import ego_signature
+from irl_gym.trajectory.rollout import Trajectory, get_env
 
 
 @dataclass
@@ -42,8 +45,7 @@ class _Node:
     obs: object
     actions: list
     feats: list
-    lanes: list
-    speeds: list
+    sigs: list
 
 
 def _available(u, n_actions: int) -> list[int]:
@@ -71,12 +73,12 @@ def _safe(u) -> bool:
 
 
 def plan(job: dict) -> Trajectory:
-    """Beam-search plan. ``job``: ``env_config, seed, options, features (map config), horizon, beam``, the
+    """Beam-search plan. ``job``: ``domain`` (the highway domain's name), ``env_config, seed, options, features (map config), horizon, beam``, the
     cost as ``cost_weights`` (linear) or ``reward`` (a reward model's ``to_dict()``; cost = -reward), and,
-    for loss-augmented planning, ``demo_lanes, demo_speed_bins, margin_scale``."""
+    for loss-augmented planning, ``demo_signature`` (``(H, 2)`` lane and speed index per step) and ``margin_scale``."""
     from irl_gym.features import make_feature_map
 
-    env = get_env(job.get("env_config"))
+    env = get_env(job["domain"], job.get("env_config"))
     obs, _ = env.reset(seed=job["seed"], options=job.get("options"))
     root_env = copy.deepcopy(env.unwrapped)
     phi = make_feature_map(job["features"])
@@ -90,21 +92,20 @@ def plan(job: dict) -> Trajectory:
         w = np.asarray(job["cost_weights"], dtype=np.float64)
         step_cost = lambda x: float(w @ x)  # noqa: E731
     H, B, R = int(job["horizon"]), int(job.get("beam", 3)), int(job.get("reserve", 0))
-    demo_lanes = job.get("demo_lanes")
-    demo_speeds = job.get("demo_speed_bins")
-    mscale = float(job.get("margin_scale", 1.0)) if demo_lanes is not None else 0.0
+    demo_sig = None if job.get("demo_signature") is None else [tuple(int(x) for x in row) for row in job["demo_signature"]]
+    mscale = float(job.get("margin_scale", 1.0)) if demo_sig is not None else 0.0
     n_actions = int(env.action_space.n)
 
-    def step_margin(t: int, lane: int, sb: int) -> float:
-        if demo_lanes is None:
+    def step_margin(t: int, sig: tuple[int, int]) -> float:
+        if demo_sig is None:
             return 0.0
-        return mscale * float(lane != demo_lanes[t] or sb != demo_speeds[t]) / H
+        return mscale * float(sig != demo_sig[t]) / H
 
     crash_mode = job.get("crash", "absorbing")
     if crash_mode not in ("absorbing", "infeasible"):
         raise ValueError(f"plan: job 'crash' must be 'absorbing' or 'infeasible', got {crash_mode!r}")
     infeasible = crash_mode == "infeasible"
-    beam = [_Node(0.0, root_env, phi, obs, [], [], [], [])]
+    beam = [_Node(0.0, root_env, phi, obs, [], [], [])]
     done: list[_Node] = []
     crashed: list[_Node] = []
     for t in range(H):
@@ -115,17 +116,17 @@ def plan(job: dict) -> Trajectory:
                 f = copy.deepcopy(node.phi)
                 nobs, _, term, trunc, _ = e.step(a)
                 x = f(node.obs, a, nobs, e)
-                lane, sb = ego_signature(e)
-                c = node.cost + step_cost(x) - step_margin(t, lane, sb)
-                child = _Node(c, e, f, nobs, node.actions + [a], node.feats + [x], node.lanes + [lane], node.speeds + [sb])
+                sig = ego_signature(e)
+                c = node.cost + step_cost(x) - step_margin(t, sig)
+                child = _Node(c, e, f, nobs, node.actions + [a], node.feats + [x], node.sigs + [sig])
                 if term or trunc or t == H - 1:
                     if t + 1 < H:  # absorbing end: the absorbing state's features (and the last lane/speed) persist
                         c_abs = step_cost(absorbing_features(f, x) if term else x)
                         for k in range(t + 1, H):
-                            child.cost += c_abs - step_margin(k, lane, sb)
+                            child.cost += c_abs - step_margin(k, sig)
                     (crashed if infeasible and term else done).append(child)
                     continue
-                key = (lane, sb, round(float(e.vehicle.position[0]) * 2) / 2, round(float(e.vehicle.position[1]), 1))
+                key = (*sig, round(float(e.vehicle.position[0]) * 2) / 2, round(float(e.vehicle.position[1]), 1))
                 if key not in children or children[key].cost > c:
                     children[key] = child
         ranked = sorted(children.values(), key=lambda n: n.cost)
@@ -135,6 +136,4 @@ def plan(job: dict) -> Trajectory:
         if not beam:
             break
     best = min(done or crashed, key=lambda n: n.cost)
-    terminated = len(best.actions) < H
-    return Trajectory(np.asarray(best.actions, np.int64), pad_features(best.feats, H, phi, terminated),
-                      pad(best.lanes, H).astype(np.int64), pad(best.speeds, H).astype(np.int64), terminated)
+    return Trajectory.from_steps(best.actions, best.feats, best.sigs, H, phi, len(best.actions) < H)

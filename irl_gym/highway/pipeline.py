@@ -4,7 +4,7 @@ For each style: record expert demonstrations (seeds ``0..demos-1``), learn a rew
 an SB3 agent on each learned reward, clone the demos with BC, then evaluate the three experts, the IRL
 agents and BC on held-out seeds (``100..``) in the default traffic and in shifted configs (denser traffic,
 four lanes). Each agent's style distance to every expert is computed with
-:func:`irl_gym.comparison.nearest_expert`. The report folder gets ``report.md``, ``results.json``, PNG
+:func:`irl_gym.highway.comparison.nearest_expert`. The report folder gets ``report.md``, ``results.json``, PNG
 plots and one GIF per agent; the working files (datasets, rewards, agents) live under ``OUT/work``.
 """
 
@@ -17,10 +17,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from irl_gym.comparison import STYLE_KEYS, nearest_expert
+from irl_gym.atomic import write_json_atomic
+from irl_gym.highway.comparison import STYLE_KEYS, nearest_expert
+from irl_gym.highway.experts import STYLES
 from irl_gym.parallel import parallel_map
 
-STYLES = ("aggressive", "evasive", "tailgating")
 SHIFTS: dict[str, dict] = {"dense traffic (vehicles_density 1.5)": {"vehicles_density": 1.5}, "4 lanes": {"lanes_count": 4}}
 
 
@@ -88,13 +89,14 @@ def _json_default(o):
 def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bool = True, log=print) -> dict:
     """Run the pipeline into ``out``; returns the results dict (also written to ``out/results.json``)."""
     from irl_gym import demos as demos_mod
-    from irl_gym.agents import TrainConfig, agent_env_config, evaluate_agent, load_policy, save_bc_agent, train_agent
+    from irl_gym.highway.agents import TrainConfig, agent_env_config, evaluate_agent, load_policy, save_bc_agent, train_agent
     from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.evaluation import _none_if_nan, metrics_to_json
+    from irl_gym.highway.metrics import _none_if_nan, metrics_to_json
     from irl_gym.highway.recording import record_style
-    from irl_gym.report import write_gif
+    from irl_gym.highway.report import write_gif
     from irl_gym.rewards import load_reward
-    from irl_gym.trajectory.learn import LearnConfig, learn, observation_of
+    from irl_gym.highway.agents import observation_of
+    from irl_gym.trajectory.learn import LearnConfig, learn
     from irl_gym.trajectory.rollout import default_cache_dir
 
     cfg = config or RunConfig()
@@ -138,10 +140,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
                                                    plan_demos=cfg.plan_demos, crash=cfg.crash,
                                                    features=None if cfg.features is None else {"kind": cfg.features}),
                                    progress=progress)
-                tmp = rpath.with_suffix(".json.tmp")
-                tmp.write_text(json.dumps(json.loads(rep.to_json()) | {"run_learn_config": learn_cfg}))
-                reward.save(rpath)
-                tmp.replace(rpath.with_suffix(".json"))
+                reward.save(rpath)  # the report .json last: a reward without it is unfinished
+                write_json_atomic(rpath.with_suffix(".json"), json.loads(rep.to_json()) | {"run_learn_config": learn_cfg})
             rep_json = json.loads(rpath.with_suffix(".json").read_text())
             reward = load_reward(rpath)
             curves = rep_json["curves"]
@@ -191,9 +191,9 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     tick("evaluate", t0)
     if cfg.planner_agents:  # the learned reward driven by the beam-search planner: IRL without RL
         t0 = time.perf_counter()
-        from irl_gym.agents import horizon_of
-        from irl_gym.evaluation import style_metrics
-        from irl_gym.trajectory.evaluate import planner_episodes
+        from irl_gym.highway.agents import horizon_of
+        from irl_gym.highway.metrics import style_metrics
+        from irl_gym.highway.planner_eval import planner_episodes
 
         for cname, (ecfg, n_ep) in configs.items():
             n_plan = cfg.planner_episodes if cname == "default" else cfg.planner_shift_episodes
@@ -238,7 +238,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
 
     # ---- pictures
     t0 = time.perf_counter()
-    from irl_gym.report import plot_style_metrics, plot_training_curves, plot_weights
+    from irl_gym.highway.report import plot_style_metrics, plot_training_curves, plot_weights
 
     plot_weights(weights, out / "weights.png")
     per_style = {s: {"expert": evals["default"][f"expert:{s}"]["metrics"]} | {lab: evals["default"][f"{s}/{lab}"]["metrics"] for lab in agents[s]} for s in agents}
@@ -257,8 +257,8 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
         for style, ags in agents.items():
             for label, adir in ags.items():
                 if adir is None:  # planner agents: an open-loop plan of the first held-out seed
-                    from irl_gym.agents import horizon_of
-                    from irl_gym.trajectory.evaluate import _OpenLoop, plan_actions
+                    from irl_gym.highway.agents import horizon_of
+                    from irl_gym.highway.planner_eval import _OpenLoop, plan_actions
 
                     acts = plan_actions(rewards[f"{style}/{label.split('-', 1)[1]}"], [cfg.eval_seed], env_config=cfg.env_config,
                                         horizon=horizon_of(cfg.env_config), beam=cfg.planner_beam, reserve=cfg.planner_reserve)[0]
@@ -270,20 +270,18 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     tick("report", t0)
     timings["total"] = time.perf_counter() - t_start
     results |= {"weights": weights, "gifs": gifs, "timings_s": timings}
-    tmp = out / ".results.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2, default=_json_default))
-    tmp.replace(out / "results.json")
-    from irl_gym.report_md import write_report
+    write_json_atomic(out / "results.json", results, default=_json_default)
+    from irl_gym.highway.report_md import write_report
 
     write_report(out, results, evals, agents)
     return results
 
 
 def rl_reward_scale(cfg: RunConfig) -> float | str | None:
-    """The :class:`~irl_gym.agents.TrainConfig` ``reward_scale`` of a run's SB3 agents.
+    """The :class:`~irl_gym.highway.agents.TrainConfig` ``reward_scale`` of a run's SB3 agents.
 
     ``"auto"`` (the default) is ``"huber"`` for DQN, whose Huber TD loss otherwise hides the crash's cost (see
-    :func:`irl_gym.agents.huber_reward_scale`), and ``None`` (no scale) for PPO, whose value loss is squared.
+    :func:`irl_gym.highway.agents.huber_reward_scale`), and ``None`` (no scale) for PPO, whose value loss is squared.
     """
     return resolve_rl_reward_scale(cfg.rl_reward_scale, cfg.rl_algo)
 
@@ -334,10 +332,10 @@ def check_work(work: pathlib.Path, cfg: RunConfig) -> None:
     recorded them are taken as they are) and each SB3 agent (:func:`check_agent_reuse`). Raises
     :class:`StageMismatch` on the first difference."""
     from irl_gym import demos as demos_mod
-    from irl_gym.agents import agent_observation, read_agent
+    from irl_gym.highway.agents import agent_observation, read_agent
     from irl_gym.highway.env import canonical_observation as canon, observation_config
     from irl_gym.rewards import load_reward
-    from irl_gym.trajectory.learn import observation_of
+    from irl_gym.highway.agents import observation_of
 
     obs = canon(observation_config(cfg.env_config))  # what this run's demos and agents see
     for style in cfg.styles:
@@ -387,7 +385,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     the demos, the crash risk and the rule that set the crash value from it, and that the agent's copy of the
     reward is the run's ``reward_file`` byte for byte.
     """
-    from irl_gym.agents import (CRASH_RULE, CRASH_RULE_CAPPED, agent_observation, read_agent, resolve_reward_scale,
+    from irl_gym.highway.agents import (CRASH_RULE, CRASH_RULE_CAPPED, agent_observation, read_agent, resolve_reward_scale,
                                 resolve_terminal, rollout_per_env, sb3_hyperparameters)
     from irl_gym.highway.env import canonical_observation, observation_config
 
@@ -420,7 +418,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
 
 
 def _evaluate_job(job: tuple) -> dict:
-    from irl_gym.agents import evaluate_agent
+    from irl_gym.highway.agents import evaluate_agent
 
     _, _, agent, n_ep, seed, ecfg = job
     res = evaluate_agent(agent, episodes=n_ep, seed=seed, env_config=ecfg, use_agent_config=False)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pathlib
 from typing import Any
 
+from irl_gym.atomic import write_text_atomic
+
 
 def _fmt(x: float, d: int = 2) -> str:
     return f"{x:.{d}f}"
@@ -48,7 +50,7 @@ def seeds_table(seeds: dict[str, dict]) -> str:
 def _rl_options(cfg: dict) -> str:
     """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""``."""
     opts = []
-    from irl_gym.pipeline import resolve_rl_reward_scale
+    from irl_gym.highway.pipeline import resolve_rl_reward_scale
 
     scale = resolve_rl_reward_scale(cfg.get("rl_reward_scale"), cfg.get("rl_algo", "dqn"))
     if scale is not None:
@@ -63,8 +65,8 @@ def _rl_options(cfg: dict) -> str:
 
 
 def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents: dict) -> pathlib.Path:
-    from irl_gym.evaluation import metrics_to_markdown
-    from irl_gym.pipeline import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
+    from irl_gym.highway.metrics import metrics_to_markdown
+    from irl_gym.highway.pipeline import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
 
     cfg = results["config"]
     lines = [
@@ -78,7 +80,7 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         + (f"; {cfg['rl_seeds']} SB3 seeds per reward" if cfg.get("rl_seeds", 1) > 1 else "") + "). "
         f"Wall time {results['timings_s']['total']:.0f} s "
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
-        "Distances are normalised style-metric distances (see `irl_gym.comparison`): RMS over the style metrics of",
+        "Distances are normalised style-metric distances (see `irl_gym.highway.comparison`): RMS over the style metrics of",
         "(agent − expert) / (spread of the three experts). An agent reproduces its style when its nearest expert is its own.", "",
         f"The bar (issue #6): nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
         f"collision rate ≤ {MAX_COLLISION_RATE:.2f}.", "",
@@ -104,8 +106,4 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
               "![training curves](training_curves.png)", ""]
     for name, gif in results.get("gifs", {}).items():
         lines.append(f"- {name}: `{pathlib.Path(gif).relative_to(out) if pathlib.Path(gif).is_relative_to(out) else gif}`")
-    path = out / "report.md"
-    tmp = out / ".report.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return write_text_atomic(out / "report.md", "\n".join(lines) + "\n")

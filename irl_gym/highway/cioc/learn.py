@@ -1,7 +1,7 @@
 """File-level entry points for highway CIOC (what ``irl-gym record/learn --algo cioc`` call).
 
 Layout of a demos directory: ``<style>_<seed>.npz`` scenes from :func:`record_cioc_demos`
-(:func:`~irl_gym.cioc.highway_demos.save_scene`).
+(:func:`~irl_gym.highway.cioc.demos.save_scene`).
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import json
 import pathlib
 from typing import Sequence
 
-from irl_gym.cioc.highway_demos import load_scene, record_scene, save_scene, scene_windows
-from irl_gym.cioc.highway_fit import fit_highway, to_linear_reward
+from irl_gym.highway.cioc.demos import load_scene, record_scene, save_scene, scene_windows
+from irl_gym.highway.cioc.fit import fit_highway, to_linear_reward
 
 
 def record_cioc_demos(
@@ -35,15 +35,15 @@ def learn_cioc(
     """Fit a highway CIOC reward to every scene in ``demos_dir`` (of ``style`` only, if given) and save it.
 
     Scenes are cut into demo windows of ``horizon`` sub-steps (0.2 s each); ``l2`` is the prior of
-    :func:`~irl_gym.cioc.highway_fit.fit_highway`. ``gp_beta``: the GP's capacity
-    (:func:`~irl_gym.cioc.highway_gp.fit_highway_gp`'s ``beta``): by default selected by
+    :func:`~irl_gym.highway.cioc.fit.fit_highway`. ``gp_beta``: the GP's capacity
+    (:func:`~irl_gym.highway.cioc.gp.fit_highway_gp`'s ``beta``): by default selected by
     leave-one-scene-out validation likelihood on these scenes (the table is in the ``.cioc.json``).
 
     Writes ``out`` (default ``demos_dir/cioc_reward.npz``): for ``"linear"`` an
     :class:`irl_gym.rewards.LinearReward`, for ``"gp"`` a
-    :class:`~irl_gym.cioc.highway_gp.GPHighwayReward` (reward kind ``"cioc_gp"``; import
-    ``irl_gym.cioc.highway_gp`` before ``load_reward``), both over ``SmoothHighwayFeatures``
-    (feature-map kind ``"highway_smooth"``; import ``irl_gym.cioc.highway_features`` before
+    :class:`~irl_gym.highway.cioc.gp.GPHighwayReward` (reward kind ``"cioc_gp"``; import
+    ``irl_gym.highway.cioc.gp`` before ``load_reward``), both over ``SmoothHighwayFeatures``
+    (feature-map kind ``"highway_smooth"``; import ``irl_gym.highway.cioc.features`` before
     ``make_feature_map`` rebuilds it); beside it ``<out>.cioc.json``, the
     :class:`~irl_gym.cioc.result.CIOCResult`.
 
@@ -79,7 +79,7 @@ def learn_cioc(
         result = fit_highway(windows, l2=l2)
         to_linear_reward(result).save(out)
     else:
-        from irl_gym.cioc.highway_gp import GPHighwayReward, fit_highway_gp
+        from irl_gym.highway.cioc.gp import GPHighwayReward, fit_highway_gp
 
         result = fit_highway_gp(windows, l2=l2, beta=gp_beta, groups=groups if len(scenes) > 1 else None)
         GPHighwayReward(result).save(out)

@@ -28,7 +28,7 @@ name                  meaning [unit]                                            
 
 ``sigma`` (default 15 m) sets the closeness length scale: a gap of 15 m gives 0.61, 30 m gives 0.14.
 
-:class:`HighwayMeasurements` (raw SI quantities for :func:`irl_gym.evaluation.style_metrics`):
+:class:`HighwayMeasurements` (raw SI quantities for :func:`irl_gym.highway.metrics.style_metrics`):
 ``time_s`` (env time after the step, s), ``x_m`` (longitudinal position, m), ``speed_mps`` (forward speed,
 m/s), ``acceleration_mps2`` (speed change over the step / step duration, m/s^2), ``lane_index`` (0 = leftmost),
 ``lateral_m`` (offset from lane 0's centre, m), ``lane_change`` (0/1), ``crashed`` (0/1), ``on_road`` (0/1),

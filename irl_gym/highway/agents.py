@@ -11,7 +11,7 @@ negative at every step, ending early looks good to an RL agent. :class:`wrappers
 ``terminal="absorbing"`` (the default here) values a terminal (crash) step as an absorbing state that
 keeps paying its reward for the rest of the episode's horizon, discounted: the terminal reward becomes
 ``r(phi_T) + r(phi_abs) * sum_{k=1}^{H-t-1} gamma^k``, with ``phi_abs`` the absorbing state's features (the
-crash scene with the ego braked to a stop, :meth:`irl_gym.features.highway.HighwayFeatures.absorbing`).
+crash scene with the ego braked to a stop, :meth:`irl_gym.highway.features.HighwayFeatures.absorbing`).
 That is the same accounting the IRL learners use (a crashed candidate trajectory is padded with the
 absorbing features to the horizon), and it makes any constant reward offset irrelevant to the choice
 between crashing and driving on.
@@ -35,7 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from irl_gym._io import write_json_atomic
+from irl_gym.atomic import write_json_atomic
+from irl_gym.highway.env import observation_config
+from irl_gym.trajectory.learn import env_config_of
 
 AGENT_FILE = "agent.json"
 #: How ``TrainConfig.crash_risk`` sets the crash value (recorded in agent.json, compared when a run resumes):
@@ -53,8 +55,20 @@ PPO_DEFAULTS: dict[str, Any] = dict(learning_rate=5e-4, n_steps=256, batch_size=
 NET_ARCH = [256, 256]
 
 
-def _write_json(path: pathlib.Path, data: dict) -> None:
-    write_json_atomic(path, data)
+def observation_of(demos: Demonstrations) -> dict | None:
+    """The observation config the demos were recorded with: the env spec's (the full config the recorder's env
+    was made with), else the one :func:`env_config_of` resolves to; ``None`` when the dataset records neither."""
+    spec = demos.metadata.get("env_spec")
+    if spec:
+        try:
+            obs = (json.loads(spec).get("kwargs", {}).get("config") or {}).get("observation")
+        except (TypeError, json.JSONDecodeError, AttributeError):
+            obs = None
+        if obs is not None:
+            return obs
+    if demos.metadata.get("irl_gym", {}).get("env_config") is not None:
+        return observation_config(env_config_of(demos))
+    return None
 
 
 def read_agent(agent: str | os.PathLike) -> dict:
@@ -76,7 +90,7 @@ def read_agent(agent: str | os.PathLike) -> dict:
 
 
 def load_policy(agent: str | os.PathLike):
-    """A policy usable by :func:`irl_gym.evaluation.rollout_episodes` (``predict`` or ``(obs, env)``)."""
+    """A policy usable by :func:`irl_gym.highway.metrics.rollout_episodes` (``predict`` or ``(obs, env)``)."""
     meta = read_agent(agent)
     if meta["kind"] == "expert":
         from irl_gym.highway.experts import StyleExpert
@@ -237,7 +251,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
 
     from irl_gym.highway.env import observation_config
     from irl_gym.rewards import load_reward
-    from irl_gym.training import StyleEvalCallback
+    from irl_gym.highway.training import StyleEvalCallback
 
     cfg = config or TrainConfig()
     if cfg.algo not in ("dqn", "ppo"):
@@ -301,10 +315,10 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         style_cb.evaluate()  # the final policy too
     model.save(out / "model.zip")
     venv.close()
-    _write_json(out / "eval_history.json", {"history": style_cb.history})
+    write_json_atomic(out / "eval_history.json", {"history": style_cb.history})
     if pathlib.Path(reward_file).resolve() != (out / "reward.npz").resolve():
         shutil.copyfile(reward_file, out / "reward.npz")
-    _write_json(out / AGENT_FILE, {
+    write_json_atomic(out / AGENT_FILE, {
         "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
         "observation": observation_config(cfg.env_config), "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
         "terminal": terminal, "hyperparameters": hyper,
@@ -508,7 +522,7 @@ def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None, obser
 
     out = pathlib.Path(out)
     policy.save(out)
-    _write_json(out / AGENT_FILE, {"kind": "bc", "env_config": env_config,
+    write_json_atomic(out / AGENT_FILE, {"kind": "bc", "env_config": env_config,
                                    "observation": observation or observation_config(env_config),
                                    "best_epoch": policy.history.best_epoch})
     return out
@@ -549,10 +563,10 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
     Returns ``{"agent", "kind", "seeds", "metrics" (StyleMetrics), "env_return": (mean, lo, hi),
     "learned_return": (mean, lo, hi) | None, "episodes": [...]}``.
     """
-    from irl_gym.evaluation import rollout_episodes
-    from irl_gym.evaluation import style_metrics
+    from irl_gym.highway.metrics import rollout_episodes
+    from irl_gym.highway.metrics import style_metrics
     from irl_gym.features import make_feature_map
-    from irl_gym.features.highway import HighwayMeasurements
+    from irl_gym.highway.features import HighwayMeasurements
 
     meta = read_agent(agent)
     policy, env, _ = open_agent(agent, env_config, use_agent_config=use_agent_config)

@@ -29,8 +29,8 @@ import numpy as np
 import torch
 
 from irl_gym.cioc.gp import DEFAULT_BETA_GRID, GPCIOC, ard_kernel, gp_stage_reward, select_capacity
-from irl_gym.cioc.highway_demos import demo_kinematics
-from irl_gym.cioc.highway_features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
+from irl_gym.highway.cioc.demos import demo_kinematics
+from irl_gym.highway.cioc.features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
 from irl_gym.cioc.result import CIOCResult, GPParams
 from irl_gym.rewards import RewardModel, register_reward_kind
 
@@ -90,9 +90,9 @@ def fit_highway_gp(
     weight_prior: bool = True,
     **fit_kwargs,
 ) -> CIOCResult:
-    """GP CIOC on demo windows (from :func:`~irl_gym.cioc.highway_fit.style_windows`).
+    """GP CIOC on demo windows (from :func:`~irl_gym.highway.cioc.fit.style_windows`).
 
-    Starts from the L2-regularised linear fit (:func:`~irl_gym.cioc.highway_fit.fit_highway`, ``l2``)
+    Starts from the L2-regularised linear fit (:func:`~irl_gym.highway.cioc.fit.fit_highway`, ``l2``)
     with a zero GP residual; ``num_inducing`` inducing points are picked from the demos with ``seed``;
     ``length_scale_prior``: log-std of the length-scale prior (:class:`~irl_gym.cioc.gp.GPCIOC`);
     ``max_iter``: L-BFGS iterations at most; ``weight_prior``: keep the linear fit's L2 prior
@@ -112,7 +112,7 @@ def fit_highway_gp(
     fitted GP's, both without the GP prior), ``beta`` (the capacity used; None: learned),
     ``beta_mode`` and, when selected, ``capacity_selection`` (the table of ``select_capacity``).
     """
-    from irl_gym.cioc.highway_fit import fit_highway, window_loglik
+    from irl_gym.highway.cioc.fit import fit_highway, window_loglik
 
     windows = list(windows)
     if not windows:

@@ -1,7 +1,7 @@
 """Driving-style metrics of highway episodes, following CIOC's evaluation (Levine & Koltun 2012, §5).
 
 :func:`style_metrics` reads the raw per-step measurements of
-:class:`irl_gym.features.highway.HighwayMeasurements` (recorded datasets, or in-memory episodes from
+:class:`irl_gym.highway.features.HighwayMeasurements` (recorded datasets, or in-memory episodes from
 :func:`rollout_episodes`) and gives per-episode values and their mean with a 95 % confidence interval:
 
 =========================  ==========================================================================  =======
@@ -88,7 +88,7 @@ def _episode_values(ep: Any, where: str) -> dict[str, float]:
     if getattr(ep, "measurements", None) is None:
         raise ValueError(
             f"{where} has no measurements: record with measurements=HighwayMeasurements() "
-            "(irl-gym record does) or build episodes with irl_gym.evaluation.rollout_episodes"
+            "(irl-gym record does) or build episodes with irl_gym.highway.metrics.rollout_episodes"
         )
     missing = [n for n in REQUIRED_MEASUREMENTS if n not in tuple(ep.measurement_names)]
     if missing:
@@ -137,7 +137,7 @@ def style_metrics(episodes: Iterable[Any]) -> StyleMetrics:
     """Style metrics of ``episodes`` (a :class:`irl_gym.demos.Demonstrations` or any list of episodes).
 
     Each episode needs ``measurements (T, m)`` with ``measurement_names`` from
-    :class:`~irl_gym.features.highway.HighwayMeasurements`, and ``terminated``.
+    :class:`~irl_gym.highway.features.HighwayMeasurements`, and ``terminated``.
 
     Raises:
         ValueError: no episodes, or an episode without the needed measurements (names them).
@@ -261,7 +261,7 @@ def rollout_episodes(
         max_steps: stop an episode after this many steps (marked truncated); default: the env's own end.
     """
     from irl_gym.demos import Episode
-    from irl_gym.features.highway import HighwayMeasurements
+    from irl_gym.highway.features import HighwayMeasurements
 
     if measurements is None:
         measurements = HighwayMeasurements()
