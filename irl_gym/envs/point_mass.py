@@ -28,6 +28,8 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
+from irl_gym.episodes import run_episode
+
 DT = 0.05  #: s per step
 MAX_ACCEL = 2.0  #: m/s² at |u| = 1
 MAX_SPEED = 1.0  #: m/s
@@ -281,15 +283,18 @@ def run_episode(env: gym.Env, policy: Callable[[np.ndarray, int], np.ndarray], *
     Returns:
         ``{"success", "collision", "steps", "positions" (T+1, 2), "return"}``.
     """
-    obs, info = env.reset(seed=seed, options=options)
-    positions, ret, t = [obs[:2].astype(np.float64)], 0.0, 0
-    while True:
-        obs, r, term, trunc, info = env.step(policy(obs, t))
-        positions.append(obs[:2].astype(np.float64))
-        ret, t = ret + r, t + 1
-        if term or trunc:
-            return {"success": bool(info["success"]), "collision": bool(info["collision"]), "steps": t,
-                    "positions": np.array(positions), "return": ret}
+    positions, last = [], {}
+
+    def on_step(s):
+        positions.append(s.next_obs[:2].astype(np.float64))
+        last["info"] = s.info
+
+    clock = iter(range(10**9))
+    end = run_episode(env, lambda obs, _env: policy(obs, next(clock)), seed=seed, options=options,
+                      on_reset=lambda obs, info: positions.append(obs[:2].astype(np.float64)), on_step=on_step)
+    info = last["info"]
+    return {"success": bool(info["success"]), "collision": bool(info["collision"]), "steps": end.steps,
+            "positions": np.array(positions), "return": end.total_reward}
 
 
 def record_expert_demos(path: str | os.PathLike, n_episodes: int, *, seed: int = 0, scene: Scene | None = None,

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from irl_gym.atomic import write_json_atomic
+from irl_gym.episodes import run_episode
 from irl_gym.highway.env import observation_config
 from irl_gym.trajectory.learn import env_config_of
 
@@ -480,24 +481,35 @@ def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, ho
                 raise ValueError(f"demo episode {ep.id}: observations of shape {np.shape(ep.observations)[1:]}, the training "
                                  f"env's are {env.observation_space.shape}; train with the demos' observation config "
                                  f"(--env-config '{{\"observation\": ...}}') or record the demos again")
-            obs, _ = env.reset(seed=int(ep.seed), options=ep.options)
-            for t, a in enumerate(np.asarray(ep.actions).astype(int).ravel()):
-                if not np.allclose(obs, ep.observations[t], atol=1e-5):
-                    raise ValueError(f"demo episode {ep.id} step {t}: the replayed observation differs from the recorded "
-                                     "one; train with the demos' env config (--env-config)")
-                nxt, r, te, tr, _ = env.step(int(a))
-                rows["obs"].append(obs)
-                rows["next_obs"].append(nxt)
-                rows["actions"].append(int(a))
-                rows["rewards"].append(float(r))
-                rows["dones"].append(bool(te or tr))
-                rows["timeouts"].append(bool(tr and not te))
-                obs = nxt
-                if te or tr:
-                    break
+            acts = np.asarray(ep.actions).astype(int).ravel()
+            run_episode(env, _checked_replay(ep, acts), seed=int(ep.seed), options=ep.options, max_steps=len(acts),
+                        on_step=lambda st: _add_transition(rows, st))
     finally:
         env.close()
     return {k: np.asarray(v) for k, v in rows.items()}
+
+
+def _checked_replay(ep, acts: np.ndarray):
+    """A policy replaying ``acts`` that refuses to go on where the env's observation is not the recorded one."""
+    t = iter(range(len(acts)))
+
+    def policy(obs, env):
+        k = next(t)
+        if not np.allclose(obs, ep.observations[k], atol=1e-5):
+            raise ValueError(f"demo episode {ep.id} step {k}: the replayed observation differs from the recorded "
+                             "one; train with the demos' env config (--env-config)")
+        return int(acts[k])
+
+    return policy
+
+
+def _add_transition(rows: dict[str, list], st) -> None:
+    rows["obs"].append(st.obs)
+    rows["next_obs"].append(st.next_obs)
+    rows["actions"].append(int(st.action))
+    rows["rewards"].append(float(st.reward))
+    rows["dones"].append(bool(st.terminated or st.truncated))
+    rows["timeouts"].append(bool(st.truncated and not st.terminated))
 
 
 def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:

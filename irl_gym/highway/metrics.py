@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from irl_gym.episodes import run_episode
+
 CLOSE_HEADWAY_S = 1.0
 """A car within this time headway counts for ``time_behind`` / ``time_in_front`` [s]."""
 HEADWAY_CAP_S = 5.0
@@ -232,13 +234,6 @@ def metrics_to_markdown(metrics: Mapping[str, StyleMetrics]) -> str:
 # --- in-memory rollouts ---------------------------------------------------------------------------
 
 
-def _act(policy: Any, obs: Any, env: Any) -> Any:
-    if hasattr(policy, "predict"):  # SB3 model, BCPolicy
-        action, _ = policy.predict(obs, deterministic=True)
-        return action.item() if isinstance(action, np.ndarray) and action.size == 1 else action
-    return policy(obs, env)
-
-
 def rollout_episodes(
     env: Any,
     policy: Callable[[Any, Any], Any] | Any,
@@ -268,26 +263,24 @@ def rollout_episodes(
     episodes = []
     for i, seed in enumerate(seeds):
         seed = int(seed)
-        obs, _ = env.reset(seed=seed)
-        if hasattr(policy, "reset") and not hasattr(policy, "predict"):
-            policy.reset(seed=seed)
-        for fmap in (measurements, features):
-            if fmap is not None:
-                fmap.reset(env.unwrapped, obs)
-        buf = {"obs": [obs], "act": [], "rew": [], "meas": [], "feat": []}
-        terminated = truncated = False
-        while not (terminated or truncated):
-            action = _act(policy, obs, env)
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            buf["meas"].append(measurements(obs, action, next_obs, env.unwrapped))
+        buf: dict[str, list] = {"obs": [], "act": [], "rew": [], "meas": [], "feat": []}
+
+        def on_reset(obs, info):
+            buf["obs"].append(obs)
+            for fmap in (measurements, features):
+                if fmap is not None:
+                    fmap.reset(env.unwrapped, obs)
+
+        def on_step(s):
+            buf["meas"].append(measurements(s.obs, s.action, s.next_obs, env.unwrapped))
             if features is not None:
-                buf["feat"].append(features(obs, action, next_obs, env.unwrapped))
-            buf["obs"].append(next_obs)
-            buf["act"].append(action)
-            buf["rew"].append(float(reward))
-            obs = next_obs
-            if max_steps is not None and len(buf["act"]) >= max_steps and not terminated:
-                truncated = True
+                buf["feat"].append(features(s.obs, s.action, s.next_obs, env.unwrapped))
+            buf["obs"].append(s.next_obs)
+            buf["act"].append(s.action)
+            buf["rew"].append(s.reward)
+
+        end = run_episode(env, policy, seed=seed, max_steps=max_steps, on_reset=on_reset, on_step=on_step)
+        terminated, truncated = end.terminated, end.truncated
         episodes.append(
             Episode(
                 observations=np.asarray(buf["obs"]),

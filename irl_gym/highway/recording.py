@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from irl_gym.episodes import run_episode
 from irl_gym.highway.env import highway_config, make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert, StyleParams, style_params
 
@@ -50,13 +51,7 @@ def _worker_recorder(job: dict[str, Any]):
 def _record_episode(job: dict[str, Any]) -> tuple[int, str, int]:
     """Record episode ``job['index']`` in this process; returns ``(index, part dataset, episode id in it)``."""
     env, expert, part = _worker_recorder(job)
-    seed = int(job["seed"])
-    obs, _ = env.reset(seed=seed)
-    expert.reset(seed=seed)
-    done = False
-    while not done:
-        obs, _, terminated, truncated, _ = env.step(expert(obs, env))
-        done = terminated or truncated
+    run_episode(env, expert, seed=int(job["seed"]))
     return job["index"], part, env.episodes_written - 1
 
 
@@ -128,15 +123,13 @@ def _write_gif(style_or_params: StyleParams, noise: float, seed: int, env_config
 
     env = make_highway_env(env_config, render_mode="rgb_array")
     expert = StyleExpert(style_or_params, noise=noise)
-    obs, _ = env.reset(seed=seed)
-    expert.reset(seed=seed)
-    frames, actions, done = [env.render()], [], False
-    while not done:
-        action = expert(obs, env)
-        obs, _, terminated, truncated, _ = env.step(action)
+    frames, actions = [], []
+
+    def on_step(s):
         frames.append(env.render())
-        actions.append(action)
-        done = terminated or truncated
+        actions.append(s.action)
+
+    run_episode(env, expert, seed=seed, on_reset=lambda obs, info: frames.append(env.render()), on_step=on_step)
     env.close()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from irl_gym.episodes import run_episode
+
 
 def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathlib.Path, fps: int = 4, max_steps: int | None = None,
               name: str | None = None) -> pathlib.Path:
@@ -23,7 +25,6 @@ def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathl
     import imageio.v2 as imageio
 
     from irl_gym.highway.agents import check_agent_observation
-    from irl_gym.highway.metrics import _act
     from irl_gym.highway.env import make_highway_env
 
     env = make_highway_env(env_config, render_mode="rgb_array")
@@ -32,14 +33,9 @@ def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathl
     except ValueError:
         env.close()
         raise
-    obs, _ = env.reset(seed=seed)
-    if hasattr(policy, "reset") and not hasattr(policy, "predict"):
-        policy.reset(seed=seed)
-    frames, done, t = [env.render()], False, 0
-    while not done and (max_steps is None or t < max_steps):
-        obs, _, terminated, truncated, _ = env.step(_act(policy, obs, env))
-        frames.append(env.render())
-        done, t = terminated or truncated, t + 1
+    frames: list = []
+    run_episode(env, policy, seed=seed, max_steps=max_steps, on_reset=lambda obs, info: frames.append(env.render()),
+                on_step=lambda s: frames.append(env.render()))
     env.close()
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from irl_gym.episodes import run_episode
 from irl_gym.highway.cioc.dynamics import HighwayKinematics, ego_state
 from irl_gym.cioc.laplace import Demo
 
@@ -72,26 +73,27 @@ def record_scene(style: str, seed: int, config: dict | None = None, noise: float
     env = make_highway_env(config)
     model = demo_kinematics(int(env.unwrapped.config["simulation_frequency"]))
     expert = StyleExpert(style, noise=noise, seed=seed)
-    obs, _ = env.reset(seed=seed)
-    expert.reset(seed=seed)
-    u = env.unwrapped
-    road, ego = u.road, u.vehicle
-    states, acts, others = [ego_state(ego)], [], [_others(road, ego)]
-    original = road.step
+    states, acts, others = [], [], []
+    hold: dict = {}
 
-    def recording_step(dt: float) -> None:
-        original(dt)
-        if not ego.crashed:
-            acts.append([ego.action["acceleration"], ego.action["steering"]])  # as applied (clipped in place)
-            states.append(ego_state(ego))
-            others.append(_others(road, ego))
+    def on_reset(obs, info):  # record every simulator sub-step of the ego through road.step
+        road, ego = env.unwrapped.road, env.unwrapped.vehicle
+        hold["ego"] = ego
+        states.append(ego_state(ego))
+        others.append(_others(road, ego))
+        original = road.step
 
-    road.step = recording_step
-    steps, done = 0, False
-    while not done and (max_steps is None or steps < max_steps):
-        obs, _, terminated, truncated, _ = env.step(expert(obs, env))
-        done, steps = terminated or truncated, steps + 1
-    crashed = bool(ego.crashed)
+        def recording_step(dt: float) -> None:
+            original(dt)
+            if not ego.crashed:
+                acts.append([ego.action["acceleration"], ego.action["steering"]])  # as applied (clipped in place)
+                states.append(ego_state(ego))
+                others.append(_others(road, ego))
+
+        road.step = recording_step
+
+    run_episode(env, expert, seed=seed, max_steps=max_steps, on_reset=on_reset)
+    crashed = bool(hold["ego"].crashed)
     env.close()
     n = min(len(o) for o in others)
     actions = model.normalise(*np.asarray(acts, dtype=np.float64).reshape(-1, 2).T).numpy()
