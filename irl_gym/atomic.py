@@ -13,6 +13,7 @@ import pathlib
 import tempfile
 from contextlib import contextmanager
 from typing import Any, BinaryIO, Iterator
+import numpy as np
 
 
 @contextmanager
@@ -58,7 +59,6 @@ def write_json_atomic(path: str | os.PathLike, data: Any, *, indent: int = 2, de
 
 def save_npz_atomic(path: str | os.PathLike, arrays: dict[str, Any]) -> pathlib.Path:
     """``np.savez`` of ``arrays`` to ``path`` atomically (the name is kept as given: no ``.npz`` is appended)."""
-    import numpy as np
 
     with atomic_write(path) as f:
         np.savez(f, **arrays)

@@ -26,6 +26,7 @@ from torch import nn
 
 from irl_gym.atomic import save_npz_atomic
 from irl_gym.demos import Demonstrations, DemonstrationError
+from tqdm import tqdm
 
 SCHEMA_VERSION = 1
 POLICY_FILE = "policy.npz"
@@ -127,7 +128,7 @@ class BCPolicy:
     # ------------------------------------------------------------------ save / load (data, no pickle)
     def save(self, directory: str | os.PathLike) -> pathlib.Path:
         """Write ``directory/policy.npz`` atomically (weights, standardisation, spaces, history)."""
-        from minari.serialization import serialize_space
+        from minari.serialization import serialize_space  # lazy: heavy dependency, imported where used
 
         directory = pathlib.Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
@@ -142,7 +143,7 @@ class BCPolicy:
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> "BCPolicy":
-        from minari.serialization import deserialize_space
+        from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         path = pathlib.Path(directory)
         path = path / POLICY_FILE if path.is_dir() else path
@@ -201,7 +202,6 @@ def train_bc(demonstrations: Demonstrations, config: BCConfig | None = None, *, 
     best, best_state, bad = np.inf, None, 0
     epochs = range(cfg.max_epochs)
     if progress:
-        from tqdm import tqdm
 
         epochs = tqdm(epochs, desc="bc", unit="epoch")
     for epoch in epochs:

@@ -18,6 +18,25 @@ from rich.table import Table
 
 from irl_gym.atomic import write_text_atomic
 from irl_gym.highway.experts import STYLES
+from irl_gym.highway.recording import record_style
+from irl_gym.highway.cioc.learn import record_cioc_demos
+from irl_gym import demos
+from irl_gym.highway.metrics import format_metrics_table, metrics_to_json, style_metrics
+from irl_gym.trajectory.learn import LearnConfig, learn as learn_reward
+from irl_gym.trajectory.rollout import default_cache_dir
+from irl_gym.highway.agents import read_agent
+from irl_gym.highway.cioc.learn import learn_cioc
+from irl_gym.features import make_feature_map
+from irl_gym.highway.agents import TrainConfig, train_agent
+from irl_gym.highway.agents import save_bc_agent
+from irl_gym.bc import BCConfig, train_bc
+from irl_gym.highway.agents import observation_of
+from irl_gym.trajectory.learn import env_config_of
+from irl_gym.highway.agents import evaluate_agent
+from irl_gym.highway.metrics import format_metrics_table, metrics_to_json
+from irl_gym.highway.pipeline import run as run_pipeline
+from irl_gym.highway.resume import StageMismatch
+from irl_gym.highway.run_config import RunConfig
 
 app = typer.Typer(
     name="irl-gym",
@@ -64,12 +83,10 @@ def record(
     """Record scripted highway-env expert demonstrations into a Minari dataset."""
     cfg = parse_json_option(env_config, "--env-config")
     if continuous:
-        from irl_gym.highway.cioc.learn import record_cioc_demos
 
         paths = record_cioc_demos(style.value, range(seed, seed + episodes), out, config=cfg, noise=noise)
         console.print(f"[green]recorded[/] {len(paths)} continuous {style.value} scenes into {out}")
         return
-    from irl_gym.highway.recording import record_style
 
     path = record_style(style.value, episodes=episodes, seed=seed, out=out, noise=noise, workers=workers,
                         env_config=cfg, video=video, progress=True)
@@ -84,8 +101,6 @@ def metrics(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ):
     """Style metrics (speed, collisions, time behind/in front, lane changes, clearance, headway) of a dataset."""
-    from irl_gym import demos
-    from irl_gym.highway.metrics import format_metrics_table, metrics_to_json, style_metrics
 
     m = style_metrics(demos.load(demos_dir))
     if as_json:
@@ -139,7 +154,6 @@ def learn(
     if algo == Algo.cioc:
         if reward == RewardKind.neural:
             raise typer.BadParameter("--algo cioc learns --reward linear or gp", param_hint="--reward")
-        from irl_gym.highway.cioc.learn import learn_cioc
 
         if gp_beta in ("select", "learned"):
             beta = None if gp_beta == "learned" else "select"
@@ -155,16 +169,12 @@ def learn(
         return
     if reward == RewardKind.gp:
         raise typer.BadParameter("the GP reward is learned with --algo cioc", param_hint="--reward")
-    from irl_gym import demos
-    from irl_gym.trajectory.learn import LearnConfig, learn as learn_reward
-    from irl_gym.trajectory.rollout import default_cache_dir
 
     d = demos.load(demos_dir)
     if features == "auto":
         recorded = (d.feature_map_config or {}).get("kind")
         features = "highway_style" if recorded == "highway" else "recorded"
     cache = None if no_cache else str(cache_dir or default_cache_dir())
-    from irl_gym.highway.agents import read_agent
 
     for a in policy_candidates:
         try:
@@ -179,7 +189,6 @@ def learn(
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     if cfg.features is not None:
-        from irl_gym.features import make_feature_map
 
         try:
             make_feature_map(cfg.features)
@@ -240,7 +249,6 @@ def train(
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
 ):
     """Train an SB3 agent (DQN/PPO) on LearnedReward(highway-fast-v0)."""
-    from irl_gym.highway.agents import TrainConfig, train_agent
 
     cfg = parse_json_option(env_config, "--env-config")
     if cfg is None:
@@ -265,11 +273,6 @@ def bc(
     seed: int = typer.Option(0, help="Seed of the split, initialisation and minibatches."),
 ):
     """Behaviour cloning: a torch policy observation -> action, fitted to the recorded episodes."""
-    from irl_gym import demos
-    from irl_gym.highway.agents import save_bc_agent
-    from irl_gym.bc import BCConfig, train_bc
-    from irl_gym.highway.agents import observation_of
-    from irl_gym.trajectory.learn import env_config_of
 
     d = demos.load(demos_dir)
     policy = train_bc(d, BCConfig(max_epochs=epochs, patience=patience, val_fraction=val_fraction, seed=seed), progress=True)
@@ -288,8 +291,6 @@ def evaluate(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
 ):
     """Style metrics and env return of an SB3 agent, a BC policy or a scripted expert."""
-    from irl_gym.highway.agents import evaluate_agent
-    from irl_gym.highway.metrics import format_metrics_table, metrics_to_json
 
     cfg = parse_json_option(env_config, "--env-config")
     try:
@@ -339,7 +340,6 @@ def run(
     rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
-    from irl_gym.highway.pipeline import RunConfig, StageMismatch, run as run_pipeline
 
     if quick and full:
         raise typer.BadParameter("choose one of --quick and --full")
@@ -360,7 +360,7 @@ def run(
         if not 0 < rl_crash_risk < 1:
             raise typer.BadParameter(f"must be in (0, 1), got {rl_crash_risk}", param_hint="--rl-crash-risk")
         kw["rl_crash_risk"] = rl_crash_risk
-    cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig(**kw)
+    cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig.from_flat(**kw)
     try:
         results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))
     except StageMismatch as e:
@@ -378,7 +378,6 @@ def run(
 @app.command()
 def inspect(demos_dir: pathlib.Path = typer.Argument(..., help="Any Minari dataset (path or dataset id).")):
     """Summarise a Minari dataset: spaces, episodes, steps, features."""
-    from irl_gym import demos
 
     d = demos.load(demos_dir)
     t = Table(title=str(demos_dir), show_header=False)

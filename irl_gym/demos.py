@@ -237,7 +237,7 @@ class Demonstrations(Sequence):
 
 def check_spaces(obs_space: gym.Space | None, act_space: gym.Space | None, env: gym.Env, what: str) -> None:
     """Compare a dataset's spaces with an env's (by their minari serialisation, so dtypes and bounds count)."""
-    from minari.serialization import serialize_space
+    from minari.serialization import serialize_space  # lazy: heavy dependency, imported where used
 
     for name, mine, theirs in (
         ("observation_space", obs_space, env.observation_space),
@@ -261,7 +261,7 @@ def resolve_data_path(path: str | os.PathLike) -> pathlib.Path:
             return cand
     if not p.exists() and not p.is_absolute() and p.suffix == "":
         try:
-            from minari.storage.datasets_root_dir import get_dataset_path
+            from minari.storage.datasets_root_dir import get_dataset_path  # lazy: heavy dependency, imported where used
 
             cand = pathlib.Path(get_dataset_path(str(path))) / "data"
             if (cand / "metadata.json").is_file():
@@ -314,7 +314,7 @@ def load(source: Any, *, env: gym.Env | None = None, episodes: Sequence[int] | N
         DemonstrationError: not a dataset, a corrupted file, NaN/inf or ragged features, spaces that don't
             match ``env``, or a newer irl-gym schema.
     """
-    import minari
+    import minari  # lazy: heavy dependency, imported where used
 
     if isinstance(source, minari.MinariDataset):
         dataset = source

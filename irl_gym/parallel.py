@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, TypeVar
+from tqdm import tqdm
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -31,7 +32,7 @@ def _init_worker() -> None:
     # Each worker uses one core: torch/numpy thread pools would fight each other.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
-        import torch
+        import torch  # lazy: heavy dependency, imported where used
 
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
@@ -64,7 +65,6 @@ def parallel_map(
         raise ValueError(f"workers must be ≥ 1, got {workers}")
     bar = None
     if progress:
-        from tqdm import tqdm
 
         bar = tqdm(total=len(items), desc=desc or None, unit=unit)
     try:

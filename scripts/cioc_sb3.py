@@ -32,7 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np
 import torch
 
-from irl_gym.highway.cioc.fit import STYLES
+from irl_gym.highway.experts import STYLES
 from irl_gym.atomic import write_json_atomic
 
 

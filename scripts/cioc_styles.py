@@ -27,7 +27,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import torch
 
 from irl_gym.highway.cioc.demos import scene_windows
-from irl_gym.highway.cioc.fit import STYLES, evaluate_styles, window_loglik
+from irl_gym.highway.cioc.evaluate import evaluate_styles
+from irl_gym.highway.cioc.gp import window_loglik
+from irl_gym.highway.experts import STYLES
 from irl_gym.atomic import write_json_atomic
 
 

@@ -25,7 +25,7 @@ from irl_gym.highway.comparison import nearest_expert
 from irl_gym.highway.metrics import metrics_to_json, rollout_episodes, style_metrics
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert
-from irl_gym.highway.pipeline import _key_metric_error
+from irl_gym.highway.bar import key_metric_error
 from irl_gym.highway.planner_eval import planner_episodes
 from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn
 
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
             near, dist = nearest_expert(m, experts)
             key = f"{style}/{algo}"
             rows[key] = {"nearest": near, "correct": near == style, "distances": dist,
-                         "key_metric_rel_error": _key_metric_error(style, m, experts[style]),
+                         "key_metric_rel_error": key_metric_error(style, m, experts[style]),
                          "collision_rate": m.mean["collision_rate"], "learn_s": t_learn}
             weights[key] = dict(zip(report.feature_names, report.cost_weights))
             metrics[key] = m

@@ -20,7 +20,8 @@ from types import SimpleNamespace
 
 from irl_gym.highway.agents import TrainConfig, train_agent, evaluate_agent
 from irl_gym.highway.comparison import nearest_expert
-from irl_gym.highway.pipeline import STYLES, _key_metric_error
+from irl_gym.highway.bar import key_metric_error
+from irl_gym.highway.experts import STYLES
 
 
 def main():
@@ -43,7 +44,7 @@ def main():
     near, dist = nearest_expert(m.mean, experts)
     row = dict(style=style, algo=algo, fix=label, steps=steps, extra=extra, nearest=near, correct=near == style,
                distances={k: round(v, 3) for k, v in dist.items()},
-               key_err={k: round(v, 3) for k, v in _key_metric_error(style, m, SimpleNamespace(mean=experts[style])).items()},
+               key_err={k: round(v, 3) for k, v in key_metric_error(style, m, SimpleNamespace(mean=experts[style])).items()},
                collision_rate=m.mean["collision_rate"], speed_kph=round(m.mean["speed_kph"], 1),
                time_behind=round(m.mean["time_behind"], 3), lc_per_min=round(m.mean["lane_changes_per_min"], 2),
                clearance=round(m.mean["mean_clearance_m"], 2), train_s=round(train_s), cmd=" ".join(sys.argv))

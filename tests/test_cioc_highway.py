@@ -150,7 +150,7 @@ def test_fit_highway_learns_that_evasive_keeps_away_from_the_car_ahead_more_than
 @pytest.mark.slow
 def test_reoptimised_learned_rewards_reproduce_each_style_from_held_out_starts():
     """Issue 7 item 4: nearest expert 3/3 by style_metrics (about 3 min on one thread)."""
-    from irl_gym.highway.cioc.fit import evaluate_styles
+    from irl_gym.highway.cioc.evaluate import evaluate_styles
 
     out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11))
     assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
@@ -164,7 +164,7 @@ def test_reoptimised_gp_rewards_reproduce_all_styles_from_held_out_starts():
     learned instead, aggressive was not reproduced (README, "Continuous IOC"). The selection never
     sees the test seeds, and every fit starts at (so cannot lose to) the linear reward in training.
     """
-    from irl_gym.highway.cioc.fit import evaluate_styles
+    from irl_gym.highway.cioc.evaluate import evaluate_styles
 
     out = evaluate_styles(train_seeds=(0, 1, 2, 3), test_seeds=(10, 11), reward="gp")
     assert {s: out["nearest"][s][0] for s in out["nearest"]} == {s: s for s in out["nearest"]}
@@ -283,7 +283,8 @@ def test_learn_cioc_names_a_minari_dataset_as_the_wrong_input(tmp_path):
 
 
 def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
-    from irl_gym.highway.cioc.fit import fit_highway, style_windows, window_loglik
+    from irl_gym.highway.cioc.fit import fit_highway, style_windows
+    from irl_gym.highway.cioc.gp import window_loglik
     from irl_gym.highway.cioc.gp import fit_highway_gp
 
     windows = style_windows("tailgating", [0], horizon=25)[:3]
@@ -295,7 +296,7 @@ def test_window_loglik_is_the_fits_likelihood_for_linear_and_gp():
 
 def test_gp_capacity_selection_only_scores_the_fit_windows(monkeypatch):
     """fit_highway_gp(beta="select") validates on folds of its own windows; the table is in the result."""
-    import irl_gym.highway.cioc.fit as hf
+    import irl_gym.highway.cioc.gp as hf
     from irl_gym.highway.cioc.gp import fit_highway_gp
 
     windows = style_windows("tailgating", [0], horizon=25)[:4]
@@ -324,7 +325,7 @@ def test_gp_capacity_selection_only_scores_the_fit_windows(monkeypatch):
 
 def test_evaluate_styles_selects_gp_capacity_on_train_seeds_only(monkeypatch):
     import irl_gym.highway.cioc.gp as hg
-    from irl_gym.highway.cioc.fit import evaluate_styles
+    from irl_gym.highway.cioc.evaluate import evaluate_styles
 
     calls = []
 

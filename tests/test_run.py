@@ -52,7 +52,8 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}
 
     # resuming: the finished stages pass the check with the run's own settings and are refused with others
-    from irl_gym.highway.pipeline import RunConfig, StageMismatch, check_agent_reuse, learn_settings
+    from irl_gym.highway.resume import StageMismatch, check_agent_reuse
+    from irl_gym.highway.run_config import RunConfig, learn_settings
     from irl_gym.rewards import load_reward
 
     work = out / "work"
@@ -102,13 +103,13 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
 
 
 def test_run_reward_scale_defaults_to_huber_for_dqn_only():
-    from irl_gym.highway.pipeline import RunConfig, rl_reward_scale
+    from irl_gym.highway.run_config import RunConfig, rl_reward_scale
 
     assert rl_reward_scale(RunConfig()) == "huber"
     assert rl_reward_scale(RunConfig.full()) == "huber"
-    assert rl_reward_scale(RunConfig(rl_algo="ppo")) is None
-    assert rl_reward_scale(RunConfig(rl_algo="ppo", rl_reward_scale=0.5)) == 0.5
-    assert rl_reward_scale(RunConfig(rl_reward_scale=None)) is None
+    assert rl_reward_scale(RunConfig.from_flat(rl_algo="ppo")) is None
+    assert rl_reward_scale(RunConfig.from_flat(rl_algo="ppo", rl_reward_scale=0.5)) == 0.5
+    assert rl_reward_scale(RunConfig.from_flat(rl_reward_scale=None)) is None
 
 
 def test_run_refuses_a_crash_risk_outside_0_1(tmp_path, monkeypatch):
@@ -134,7 +135,7 @@ def test_key_metric_rel_diff_ci95_is_paired_and_seeded():
     import numpy as np
     from types import SimpleNamespace
 
-    from irl_gym.highway.pipeline import key_metric_rel_diff_ci95
+    from irl_gym.highway.bar import key_metric_rel_diff_ci95
 
     rng = np.random.default_rng(3)
     e = rng.uniform(5, 30, 20)  # per-episode clearances, spread as the evasive expert's
@@ -161,7 +162,8 @@ def test_key_metric_rel_diff_ci95_is_paired_and_seeded():
 def test_resume_refuses_stages_made_with_another_observation(tmp_path):
     """Demos or a BC policy made with another observation than the run's are refused, naming what differs."""
     from irl_gym.highway.recording import record_style
-    from irl_gym.highway.pipeline import RunConfig, StageMismatch, check_work
+    from irl_gym.highway.resume import StageMismatch, check_work
+    from irl_gym.highway.run_config import RunConfig
 
     work = tmp_path / "work"
     traffic = {"duration": 4, "vehicles_count": 6}
@@ -184,7 +186,8 @@ def test_resume_refuses_stages_made_with_another_observation(tmp_path):
 def test_bar_and_seed_labels():
     import pathlib
 
-    from irl_gym.highway.pipeline import RunConfig, agent_dir, agent_label, meets_bar, rl_seeds_of, seed_summary
+    from irl_gym.highway.bar import meets_bar, seed_summary
+    from irl_gym.highway.run_config import RunConfig, agent_dir, agent_label, rl_seeds_of
 
     row = {"correct": True, "key_metric_rel_error": {"speed_kph": 0.05, "lane_changes_per_min": 0.19}, "collision_rate": 0.10}
     assert meets_bar(row)

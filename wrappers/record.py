@@ -24,7 +24,7 @@ def _size_mb(folder: pathlib.Path) -> float:
 
 
 def _minari_storage():
-    from minari.dataset.minari_storage import MinariStorage
+    from minari.dataset.minari_storage import MinariStorage  # lazy: heavy dependency, imported where used
 
     return MinariStorage
 
@@ -112,7 +112,7 @@ class RecordDemonstrations(gym.Wrapper[ObsType, ActType, ObsType, ActType], Gene
 
     # ----------------------------------------------------------------------------- dataset on disk
     def _create(self, irl_meta: dict, dataset_id: str, description: str | None, author: str | None) -> None:
-        import minari
+        import minari  # lazy: heavy dependency, imported where used
 
         self.path.mkdir(parents=True, exist_ok=True)
         tmp = self.path / f".creating-{uuid.uuid4().hex}"
@@ -155,8 +155,8 @@ class RecordDemonstrations(gym.Wrapper[ObsType, ActType, ObsType, ActType], Gene
             raise DemonstrationError(f"dataset {self.path}: corrupted metadata.json ({e})") from None
 
     def _write_episode(self, buf: dict[str, Any]) -> None:
-        from minari.data_collector.episode_buffer import EpisodeBuffer
-        from minari.dataset.minari_storage import METADATA_FILE_NAME
+        from minari.data_collector.episode_buffer import EpisodeBuffer  # lazy: heavy dependency, imported where used
+        from minari.dataset.minari_storage import METADATA_FILE_NAME  # lazy: heavy dependency, imported where used
 
         storage = self._read_storage()
         ep_id = storage.total_episodes

@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 from irl_gym.episodes import run_episode
+from wrappers import RecordDemonstrations
 
 DT = 0.05  #: s per step
 MAX_ACCEL = 2.0  #: m/s² at |u| = 1
@@ -304,7 +305,6 @@ def record_expert_demos(path: str | os.PathLike, n_episodes: int, *, seed: int =
     Each reset passes ``scene.to_options()``, so every episode keeps its scene (goal, obstacles, markers).
     Returns the number of episodes written.
     """
-    from wrappers import RecordDemonstrations
 
     scene = scene or Scene.nominal()
     expert = expert or ModulationExpert()

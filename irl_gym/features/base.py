@@ -112,7 +112,7 @@ class ObservationActionFeatures:
     kind = "observation_action"
 
     def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True):
-        from minari.serialization import deserialize_space
+        from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         if isinstance(observation_space, str):
             observation_space = deserialize_space(observation_space)
@@ -129,7 +129,7 @@ class ObservationActionFeatures:
         return len(self.names)
 
     def config(self) -> dict[str, Any]:
-        from minari.serialization import serialize_space
+        from minari.serialization import serialize_space  # lazy: heavy dependency, imported where used
 
         return {
             "kind": self.kind,

@@ -39,6 +39,24 @@ from irl_gym.atomic import write_json_atomic
 from irl_gym.episodes import run_episode
 from irl_gym.highway.env import observation_config
 from irl_gym.trajectory.learn import env_config_of
+from irl_gym.highway.experts import style_params
+from irl_gym.highway.experts import StyleExpert
+from irl_gym.bc import BCPolicy
+from irl_gym.highway.env import LEGACY_OBSERVATION, merge_config
+from irl_gym.highway.env import merge_config, highway_config
+from irl_gym.highway.env import highway_config
+import gymnasium as gym
+from irl_gym.highway.env import make_highway_env
+from wrappers import LearnedReward
+from wrappers.learned_reward import TERMINAL_MODES
+from irl_gym.rewards import load_reward
+from irl_gym.highway.training import StyleEvalCallback
+from irl_gym import demos as demos_mod
+import inspect
+from irl_gym.highway.metrics import rollout_episodes
+from irl_gym.highway.metrics import style_metrics
+from irl_gym.features import make_feature_map
+from irl_gym.highway.features import HighwayMeasurements
 
 AGENT_FILE = "agent.json"
 #: How ``TrainConfig.crash_risk`` sets the crash value (recorded in agent.json, compared when a run resumes):
@@ -76,7 +94,6 @@ def read_agent(agent: str | os.PathLike) -> dict:
     """The agent description: ``agent.json`` of a directory, or ``{"kind": "expert", ...}`` for ``expert:STYLE``."""
     s = str(agent)
     if s.startswith("expert:"):
-        from irl_gym.highway.experts import style_params
 
         style = s.split(":", 1)[1]
         style_params(style)  # validates the style name
@@ -94,15 +111,13 @@ def load_policy(agent: str | os.PathLike):
     """A policy usable by :func:`irl_gym.highway.metrics.rollout_episodes` (``predict`` or ``(obs, env)``)."""
     meta = read_agent(agent)
     if meta["kind"] == "expert":
-        from irl_gym.highway.experts import StyleExpert
 
         return StyleExpert(meta["style"], noise=float(meta.get("noise", 0.0)), seed=0)
     path = pathlib.Path(agent)
     if meta["kind"] == "bc":
-        from irl_gym.bc import BCPolicy
 
         return BCPolicy.load(path)
-    from stable_baselines3 import DQN, PPO
+    from stable_baselines3 import DQN, PPO  # lazy: heavy dependency, imported where used
 
     cls = {"dqn": DQN, "ppo": PPO}[meta["algo"]]
     return cls.load(path / meta.get("model", "model.zip"), device="cpu")
@@ -114,23 +129,21 @@ def agent_observation(meta: dict) -> dict | None:
     ``agent.json``'s ``"observation"``; agents saved before it was recorded saw
     :data:`irl_gym.highway.env.LEGACY_OBSERVATION` with their own ``env_config``'s observation merged in.
     """
-    from irl_gym.highway.env import LEGACY_OBSERVATION, _merge
 
     if meta.get("kind") == "expert":
         return None
     if meta.get("observation") is not None:
         return meta["observation"]
-    return _merge(LEGACY_OBSERVATION, (meta.get("env_config") or {}).get("observation") or {})
+    return merge_config(LEGACY_OBSERVATION, (meta.get("env_config") or {}).get("observation") or {})
 
 
 def agent_env_config(agent_or_meta, env_config: dict | None = None, *, use_agent_config: bool = True) -> dict:
     """The full highway config to run an agent in: its own ``env_config`` (unless ``use_agent_config`` is
     false), ``env_config`` merged on top, and the observation it was trained on (:func:`agent_observation`)
     unless ``env_config`` sets one itself. Traffic may change between evaluations; what the policy sees may not."""
-    from irl_gym.highway.env import _merge, highway_config
 
     meta = agent_or_meta if isinstance(agent_or_meta, dict) else read_agent(agent_or_meta)
-    cfg = _merge(highway_config(meta.get("env_config") if use_agent_config else None), env_config or {})
+    cfg = merge_config(highway_config(meta.get("env_config") if use_agent_config else None), env_config or {})
     obs = agent_observation(meta)
     if obs is not None and "observation" not in (env_config or {}):
         cfg["observation"] = obs
@@ -139,8 +152,6 @@ def agent_env_config(agent_or_meta, env_config: dict | None = None, *, use_agent
 
 def horizon_of(env_config: dict | None) -> int:
     """Decision steps per episode of a highway config (duration x policy frequency)."""
-    from irl_gym.highway.env import highway_config
-    import gymnasium as gym
 
     cfg = highway_config(env_config)
     spec_cfg = gym.spec("highway-fast-v0").kwargs.get("config", {}) or {}
@@ -152,8 +163,6 @@ def horizon_of(env_config: dict | None) -> int:
 def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int,
                  scale: float = 1.0):
     def make():
-        from irl_gym.highway.env import make_highway_env
-        from wrappers import LearnedReward
 
         env = make_highway_env(env_config)
         env = LearnedReward(env, reward_dict, terminal=terminal, gamma=gamma, horizon=horizon, scale=scale)
@@ -165,7 +174,6 @@ def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horiz
 
 def resolve_terminal(terminal: str, reward) -> str:
     """``terminal`` with ``"auto"`` resolved for ``reward`` (see :class:`TrainConfig`)."""
-    from wrappers.learned_reward import TERMINAL_MODES
 
     if terminal == "auto":
         return "infeasible" if getattr(reward, "crash_reward", None) is not None else "absorbing"
@@ -246,13 +254,10 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     logs under ``out/tb`` (learned and env reward per episode, style metrics of periodic evaluations) and
     checkpoints under ``out/checkpoints``.
     """
-    from stable_baselines3 import DQN, PPO
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor
+    from stable_baselines3 import DQN, PPO  # lazy: heavy dependency, imported where used
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback  # lazy: heavy dependency, imported where used
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor  # lazy: heavy dependency, imported where used
 
-    from irl_gym.highway.env import observation_config
-    from irl_gym.rewards import load_reward
-    from irl_gym.highway.training import StyleEvalCallback
 
     cfg = config or TrainConfig()
     if cfg.algo not in ("dqn", "ppo"):
@@ -271,7 +276,6 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     if cfg.demos is not None:
         if cfg.algo != "dqn" and cfg.demo_prefill:
             raise ValueError("demos prefill an off-policy replay buffer: only algo='dqn' takes them")
-        from irl_gym import demos as demos_mod
 
         d = demos_mod.load(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else cfg.demos
         if cfg.crash_risk is not None:
@@ -303,7 +307,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     callbacks = [style_cb]
     if cfg.checkpoint_every:
         callbacks.append(CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1), str(out / "checkpoints"), name_prefix="model"))
-    import torch
+    import torch  # lazy: heavy dependency, imported where used
 
     threads = torch.get_num_threads()
     if cfg.torch_threads:
@@ -342,9 +346,8 @@ def sb3_hyperparameters(algo: str, overrides: dict | None = None) -> dict[str, A
     Raises:
         ValueError: ``overrides`` is not a dict, or names an argument the SB3 class does not take.
     """
-    import inspect
 
-    from stable_baselines3 import DQN, PPO
+    from stable_baselines3 import DQN, PPO  # lazy: heavy dependency, imported where used
 
     hyper = dict(DQN_DEFAULTS if algo == "dqn" else PPO_DEFAULTS)
     if overrides is None:
@@ -468,8 +471,6 @@ def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, ho
         ValueError: an episode has no seed, or its replayed observations differ from the recorded ones (the
             env config is not the demos').
     """
-    from irl_gym.highway.env import make_highway_env
-    from wrappers import LearnedReward
 
     env = LearnedReward(make_highway_env(env_config), reward, terminal=terminal, gamma=gamma, horizon=horizon)
     rows: dict[str, list] = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "dones", "timeouts")}
@@ -530,7 +531,6 @@ def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:
 def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None, observation: dict | None = None) -> pathlib.Path:
     """Write a BC policy as an agent directory; ``observation``: the observation config of the demos it was
     cloned from (default: ``env_config``'s, see :func:`irl_gym.highway.env.observation_config`)."""
-    from irl_gym.highway.env import observation_config
 
     out = pathlib.Path(out)
     policy.save(out)
@@ -555,7 +555,6 @@ def open_agent(agent, env_config: dict | None = None, *, use_agent_config: bool 
     """``(policy, env, cfg)``: ``agent`` loaded, and a highway env made from :func:`agent_env_config` (``cfg``),
     checked by :func:`check_agent_observation` (the env is closed before the error is raised). The caller
     closes ``env``."""
-    from irl_gym.highway.env import make_highway_env
 
     cfg = agent_env_config(agent, env_config, use_agent_config=use_agent_config)
     policy = load_policy(agent)
@@ -575,17 +574,12 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
     Returns ``{"agent", "kind", "seeds", "metrics" (StyleMetrics), "env_return": (mean, lo, hi),
     "learned_return": (mean, lo, hi) | None, "episodes": [...]}``.
     """
-    from irl_gym.highway.metrics import rollout_episodes
-    from irl_gym.highway.metrics import style_metrics
-    from irl_gym.features import make_feature_map
-    from irl_gym.highway.features import HighwayMeasurements
 
     meta = read_agent(agent)
     policy, env, _ = open_agent(agent, env_config, use_agent_config=use_agent_config)
     seeds = list(range(seed, seed + episodes))
     reward = None
     if meta["kind"] == "sb3" and meta.get("reward"):
-        from irl_gym.rewards import load_reward
 
         reward = load_reward(pathlib.Path(agent) / meta["reward"])
     features = make_feature_map(reward.feature_map) if reward is not None and reward.feature_map else None
@@ -598,7 +592,7 @@ def evaluate_agent(agent: str | os.PathLike, episodes: int = 10, seed: int = 100
 
 
 def _mean_ci(x: np.ndarray) -> tuple[float, float, float]:
-    from scipy import stats
+    from scipy import stats  # lazy: heavy dependency, imported where used
 
     m = float(np.mean(x))
     if len(x) < 2:

@@ -21,6 +21,8 @@ from irl_gym.episodes import run_episode
 from irl_gym.highway.env import ACTIONS, ENV_ID, make_highway_env
 from irl_gym.highway.scene import ego_signature
 from irl_gym.highway.experts import LANE_CHOICES, STYLES, StyleExpert, StyleParams, style_params, vary_params
+from irl_gym.highway.agents import open_agent
+from irl_gym.highway.planner import plan
 
 
 def proposal_library(demo_actions: np.ndarray, k: int, rng: np.random.Generator) -> list[dict]:
@@ -64,7 +66,6 @@ def policy_actions(agent: str, demos, env_config: dict | None, horizon: int) -> 
     Raises:
         ValueError: the agent's observation does not fit its env (:func:`irl_gym.highway.agents.check_agent_observation`).
     """
-    from irl_gym.highway.agents import open_agent
 
     policy, env, _ = open_agent(agent, env_config, use_agent_config=False)
     try:
@@ -109,7 +110,6 @@ class HighwayDomain:
         return lambda t, obs, env: expert(obs, env)
 
     def plan(self, job: dict):
-        from irl_gym.highway.planner import plan
 
         return plan(job)
 

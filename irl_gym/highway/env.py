@@ -13,6 +13,8 @@ from typing import Any
 import gymnasium as gym
 import highway_env  # noqa: F401  (registers the highway-* env ids)
 import numpy as np
+import inspect
+from irl_gym.highway.fast_obs import FastKinematics
 
 ENV_ID = "highway-fast-v0"
 """Gymnasium id of the base environment (5 Hz simulation, 1 Hz decisions, 3 lanes, 20 cars, 30 s)."""
@@ -45,12 +47,12 @@ DEFAULT_CONFIG: dict[str, Any] = {
 """Overrides applied on top of highway-fast-v0's own defaults (see :func:`highway_config`)."""
 
 
-def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+def merge_config(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     """Recursive dict update (nested dicts such as ``"action"`` are merged, not replaced)."""
     out = copy.deepcopy(base)
     for key, value in update.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_config(out[key], value)
         else:
             out[key] = copy.deepcopy(value)
     return out
@@ -69,7 +71,7 @@ def highway_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
         config = {}
     if not isinstance(config, dict):
         raise ValueError(f"env config must be a dict of highway-env options, got {type(config).__name__}: {config!r}")
-    merged = _merge(DEFAULT_CONFIG, config)
+    merged = merge_config(DEFAULT_CONFIG, config)
     if merged["action"].get("type") != "DiscreteMetaAction":
         raise ValueError(
             "env config 'action.type' must stay 'DiscreteMetaAction' (the shared irl-gym action space), "
@@ -89,9 +91,8 @@ def canonical_observation(obs: dict[str, Any] | None) -> dict[str, Any] | None:
     ``vehicles_count=5, see_behind=False``). Other observation types are returned as they are."""
     if obs is None or obs.get("type") != "Kinematics":
         return obs
-    import inspect
 
-    from highway_env.envs.common.observation import KinematicObservation
+    from highway_env.envs.common.observation import KinematicObservation  # lazy: heavy dependency, imported where used
 
     params = inspect.signature(KinematicObservation.__init__).parameters.values()
     full = {p.name: p.default for p in params if p.default is not inspect.Parameter.empty} | dict(obs)
@@ -123,7 +124,6 @@ def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | No
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
     env = gym.make(ENV_ID, config=highway_config(config), render_mode=render_mode)
     if fast_observation:
-        from irl_gym.highway.fast_obs import FastKinematics
 
         env = FastKinematics(env)
     return env

@@ -28,6 +28,9 @@ from typing import Any
 import numpy as np
 
 from irl_gym.episodes import run_episode
+from rich.table import Table
+from irl_gym.demos import Episode
+from irl_gym.highway.features import HighwayMeasurements
 
 CLOSE_HEADWAY_S = 1.0
 """A car within this time headway counts for ``time_behind`` / ``time_in_front`` [s]."""
@@ -118,7 +121,7 @@ def _episode_values(ep: Any, where: str) -> dict[str, float]:
 
 
 def _t_interval(x: np.ndarray) -> tuple[float, float]:
-    from scipy import stats
+    from scipy import stats  # lazy: heavy dependency, imported where used
 
     n = len(x)
     if n < 2:
@@ -164,7 +167,7 @@ def style_metrics(episodes: Iterable[Any]) -> StyleMetrics:
 # --- presentation ---------------------------------------------------------------------------------
 
 
-def _none_if_nan(x: float) -> float | None:
+def none_if_nan(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
 
 
@@ -181,7 +184,7 @@ def metrics_to_json(metrics: StyleMetrics | Mapping[str, StyleMetrics]) -> dict[
         "metrics": {
             k: {
                 "mean": metrics.mean[k],
-                "ci95": [_none_if_nan(metrics.ci95[k][0]), _none_if_nan(metrics.ci95[k][1])],
+                "ci95": [none_if_nan(metrics.ci95[k][0]), none_if_nan(metrics.ci95[k][1])],
                 "unit": METRIC_UNITS[k],
                 "per_episode": [float(x) for x in metrics.per_episode[k]],
             }
@@ -202,7 +205,6 @@ def _mean_pm(m: StyleMetrics, key: str, digits: int = 2) -> str:
 
 def format_metrics_table(metrics: StyleMetrics | Mapping[str, StyleMetrics], title: str | None = None):
     """A rich ``Table``: one metric per row (a single result) or one run per row (a ``label -> metrics`` map)."""
-    from rich.table import Table
 
     if isinstance(metrics, Mapping):
         table = Table(title=title)
@@ -255,8 +257,6 @@ def rollout_episodes(
         features: optional reward-feature map (e.g. ``HighwayFeatures()``).
         max_steps: stop an episode after this many steps (marked truncated); default: the env's own end.
     """
-    from irl_gym.demos import Episode
-    from irl_gym.highway.features import HighwayMeasurements
 
     if measurements is None:
         measurements = HighwayMeasurements()

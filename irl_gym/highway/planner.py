@@ -35,6 +35,10 @@ import numpy as np
 from irl_gym.features.base import absorbing_features
 from irl_gym.highway.scene import ego_signature
 from irl_gym.trajectory.rollout import Trajectory, get_env
+from irl_gym.highway import scene
+from irl_gym.highway.experts import can_shed
+from irl_gym.features import make_feature_map
+from irl_gym.rewards import reward_from_dict
 
 
 @dataclass
@@ -59,8 +63,6 @@ def _available(u, n_actions: int) -> list[int]:
 
 def _safe(u) -> bool:
     """Not crashed, and both the ego (to its leader) and its follower (to the ego) can still brake in time."""
-    from irl_gym.highway import scene
-    from irl_gym.highway.experts import can_shed
 
     ego = u.vehicle
     if ego.crashed:
@@ -76,7 +78,6 @@ def plan(job: dict) -> Trajectory:
     """Beam-search plan. ``job``: ``domain`` (the highway domain's name), ``env_config, seed, options, features (map config), horizon, beam``, the
     cost as ``cost_weights`` (linear) or ``reward`` (a reward model's ``to_dict()``; cost = -reward), and,
     for loss-augmented planning, ``demo_signature`` (``(H, 2)`` lane and speed index per step) and ``margin_scale``."""
-    from irl_gym.features import make_feature_map
 
     env = get_env(job["domain"], job.get("env_config"))
     obs, _ = env.reset(seed=job["seed"], options=job.get("options"))
@@ -84,7 +85,6 @@ def plan(job: dict) -> Trajectory:
     phi = make_feature_map(job["features"])
     phi.reset(root_env, obs)
     if "reward" in job:  # any reward model, as its to_dict(): cost = -reward
-        from irl_gym.rewards import reward_from_dict
 
         model = reward_from_dict(job["reward"])
         step_cost = lambda x: -float(model(x[None])[0])  # noqa: E731

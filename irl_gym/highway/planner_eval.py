@@ -15,9 +15,12 @@ from irl_gym.parallel import parallel_map
 from irl_gym.rewards import LinearReward, RewardModel
 from irl_gym.highway.domain import HIGHWAY
 from irl_gym.highway.planner import plan
+from irl_gym.highway.metrics import rollout_episodes
+from irl_gym.highway.env import make_highway_env
+from irl_gym.trajectory.maxent import demo_ranks, log_likelihoods
 
 
-class _OpenLoop:
+class OpenLoop:
     """Replays a fixed action sequence (IDLE after its end)."""
 
     def __init__(self, actions):
@@ -50,22 +53,19 @@ def planner_episodes(reward: RewardModel, seeds, *, env_config: dict | None = No
                      beam: int = 3, reserve: int = 0, crash: str = "absorbing", workers: int = 1,
                      progress: bool = False) -> list:
     """Measured episodes of the planner driving under ``reward`` from each seed."""
-    from irl_gym.highway.metrics import rollout_episodes
-    from irl_gym.highway.env import make_highway_env
 
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=horizon, beam=beam, reserve=reserve,
                          crash=crash, workers=workers, progress=progress)
     env = make_highway_env(env_config)
     out = []
     for s, acts in zip(seeds, plans):
-        out += rollout_episodes(env, _OpenLoop(acts), [int(s)], max_steps=horizon)
+        out += rollout_episodes(env, OpenLoop(acts), [int(s)], max_steps=horizon)
     env.close()
     return out
 
 
 def heldout_likelihood(reward: LinearReward, demo_phi: np.ndarray, cand_phi: list[np.ndarray], beta: float = 1.0) -> dict:
     """Mean log-likelihood, mean rank and top-1 rate of held-out demos among their candidates."""
-    from irl_gym.trajectory.maxent import demo_ranks, log_likelihoods
 
     w = reward.cost_weights
     ranks = demo_ranks(w, demo_phi, cand_phi)

@@ -24,6 +24,12 @@ import numpy as np
 from irl_gym.episodes import run_episode
 from irl_gym.highway.env import highway_config, make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert, StyleParams, style_params
+from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
+from wrappers import RecordDemonstrations
+from irl_gym.parallel import parallel_map
+import irl_gym.highway.features
+import wrappers
+from irl_gym import demos
 
 # One recorder per worker process and recording run (keyed by run folder and pid): a worker records all
 # the episodes it is handed into its own part dataset.
@@ -31,8 +37,6 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_recorder(job: dict[str, Any]):
-    from irl_gym.highway.features import HighwayFeatures, HighwayMeasurements
-    from wrappers import RecordDemonstrations
 
     key = f"{job['parts_dir']}:{os.getpid()}"
     if _WORKER.get("key") != key:
@@ -72,8 +76,8 @@ def merge_datasets(parts: list[tuple[str, int]], out: str | os.PathLike) -> path
     Raises:
         ValueError: no parts, or ``out`` already exists.
     """
-    from minari.data_collector.episode_buffer import EpisodeBuffer
-    from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage
+    from minari.data_collector.episode_buffer import EpisodeBuffer  # lazy: heavy dependency, imported where used
+    from minari.dataset.minari_storage import METADATA_FILE_NAME, MinariStorage  # lazy: heavy dependency, imported where used
 
     out = pathlib.Path(out).absolute()  # minari/pyarrow mis-join relative dataset paths
 
@@ -119,7 +123,7 @@ def merge_datasets(parts: list[tuple[str, int]], out: str | os.PathLike) -> path
 
 def _write_gif(style_or_params: StyleParams, noise: float, seed: int, env_config: dict | None, path, fps: int = 4):
     """Re-simulate episode 0 with rendering and write it as a GIF (the env replays exactly from its seed)."""
-    import imageio.v2 as imageio
+    import imageio.v2 as imageio  # lazy: heavy dependency, imported where used
 
     env = make_highway_env(env_config, render_mode="rgb_array")
     expert = StyleExpert(style_or_params, noise=noise)
@@ -170,12 +174,9 @@ def record_style(
         ValueError: unknown style, ``episodes`` < 1, ``workers`` < 1, ``noise`` outside [0, 1], a bad env
             config, or ``out`` already exists.
     """
-    from irl_gym.parallel import parallel_map
 
     # Import the recorder (and, through `wrappers`, torch) here: forked workers then inherit the modules
     # instead of each paying seconds of imports.
-    import irl_gym.highway.features  # noqa: F401
-    import wrappers  # noqa: F401
 
     if style not in STYLES:
         raise ValueError(f"unknown driving style {style!r}; valid styles: {', '.join(STYLES)}")
@@ -212,7 +213,6 @@ def record_style(
         shutil.rmtree(parts_dir, ignore_errors=True)
     if video is not None:
         actions = _write_gif(params, float(noise), int(seed), env_config, video)
-        from irl_gym import demos
 
         recorded = demos.load(out, episodes=[0]).episodes[0].actions.tolist()
         if [int(a) for a in actions] != [int(a) for a in recorded]:  # the env replays exactly from its seed

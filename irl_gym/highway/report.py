@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 
 from irl_gym.episodes import run_episode
+from irl_gym.highway.agents import check_agent_observation
+from irl_gym.highway.env import make_highway_env
 
 
 def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathlib.Path, fps: int = 4, max_steps: int | None = None,
@@ -22,10 +24,8 @@ def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathl
     """Drive ``policy`` (``predict`` or ``(obs, env)``) from ``seed`` with rendering and write a GIF. A policy whose
     observation space differs in shape from the env's is refused (:func:`irl_gym.highway.agents.check_agent_observation`;
     ``name``: the agent named in that error, default the GIF's path)."""
-    import imageio.v2 as imageio
+    import imageio.v2 as imageio  # lazy: heavy dependency, imported where used
 
-    from irl_gym.highway.agents import check_agent_observation
-    from irl_gym.highway.env import make_highway_env
 
     env = make_highway_env(env_config, render_mode="rgb_array")
     try:
@@ -44,10 +44,10 @@ def write_gif(policy: Any, seed: int, env_config: dict | None, path: str | pathl
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # lazy: heavy dependency, imported where used
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: heavy dependency, imported where used
 
     return plt
 

@@ -6,6 +6,9 @@ import pathlib
 from typing import Any
 
 from irl_gym.atomic import write_text_atomic
+from irl_gym.highway.run_config import resolve_rl_reward_scale
+from irl_gym.highway.metrics import metrics_to_markdown
+from irl_gym.highway.bar import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
 
 
 def _fmt(x: float, d: int = 2) -> str:
@@ -48,32 +51,29 @@ def seeds_table(seeds: dict[str, dict]) -> str:
 
 
 def _rl_options(cfg: dict) -> str:
-    """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""``."""
+    """`` (reward scale huber, ...)`` for the SB3 options a run set, else ``""`` (``cfg``: the results' config)."""
     opts = []
-    from irl_gym.highway.pipeline import resolve_rl_reward_scale
-
-    scale = resolve_rl_reward_scale(cfg.get("rl_reward_scale"), cfg.get("rl_algo", "dqn"))
+    train = cfg["train"]
+    scale = resolve_rl_reward_scale(train.get("reward_scale"), train.get("algo", "dqn"))
     if scale is not None:
         opts.append(f"reward scale {scale}")
-    if cfg.get("rl_hyperparameters"):
-        opts.append(", ".join(f"{k} {v}" for k, v in cfg["rl_hyperparameters"].items()))
+    if train.get("hyperparameters"):
+        opts.append(", ".join(f"{k} {v}" for k, v in train["hyperparameters"].items()))
     if cfg.get("rl_demos"):
         opts.append("demos in the replay buffer")
-    if cfg.get("rl_crash_risk") is not None:
-        opts.append(f"crash risk {cfg['rl_crash_risk']}")
+    if train.get("crash_risk") is not None:
+        opts.append(f"crash risk {train['crash_risk']}")
     return f" ({'; '.join(opts)})" if opts else ""
 
 
 def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents: dict) -> pathlib.Path:
-    from irl_gym.highway.metrics import metrics_to_markdown
-    from irl_gym.highway.pipeline import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
 
     cfg = results["config"]
     lines = [
         "# irl-gym run report", "",
         f"Styles {', '.join(cfg['styles'])}; IRL {', '.join(cfg['algos'])}; {cfg['demos']} demos per style, "
-        f"{cfg['candidates']} candidates per demo, {cfg['rounds']} constraint-generation rounds; "
-        f"SB3 {cfg['rl_algo']} for {cfg['rl_steps']} steps{_rl_options(cfg)}; held-out seeds from {cfg['eval_seed']} "
+        f"{cfg['learn']['candidates']} candidates per demo, {cfg['learn']['rounds']} constraint-generation rounds; "
+        f"SB3 {cfg['train']['algo']} for {cfg['train']['steps']} steps{_rl_options(cfg)}; held-out seeds from {cfg['eval_seed']} "
         f"({cfg['eval_episodes']} episodes, {cfg['shift_episodes']} in shifted traffic"
         + (f"; the planner agents {cfg.get('planner_episodes') or cfg['eval_episodes']} and "
            f"{cfg.get('planner_shift_episodes') or cfg['shift_episodes']}" if cfg.get("planner_agents", True) else "; no planner agents")
@@ -82,8 +82,8 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
         "Distances are normalised style-metric distances (see `irl_gym.highway.comparison`): RMS over the style metrics of",
         "(agent − expert) / (spread of the three experts). An agent reproduces its style when its nearest expert is its own.", "",
-        f"The bar (issue #6): nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
-        f"collision rate ≤ {MAX_COLLISION_RATE:.2f}.", "",
+        f"The bar: an agent meets it when it is nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
+        f"and its collision rate is at most {MAX_COLLISION_RATE:.2f}.", "",
         "## Held-out seeds, default traffic", "", nearest_table(results["styles"]["table"]), "",
     ]
     if results["styles"].get("seeds"):

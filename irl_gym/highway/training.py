@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from irl_gym.highway.metrics import rollout_episodes, style_metrics
+from irl_gym.features import make_feature_map
+from irl_gym.highway.env import make_highway_env
 
 
 class StyleEvalCallback(BaseCallback):
@@ -52,9 +55,6 @@ class StyleEvalCallback(BaseCallback):
         return True
 
     def evaluate(self) -> dict:
-        from irl_gym.highway.metrics import rollout_episodes, style_metrics
-        from irl_gym.features import make_feature_map
-        from irl_gym.highway.env import make_highway_env
 
         env = make_highway_env(self.env_config)
         features = make_feature_map(self.reward.feature_map) if self.reward is not None and self.reward.feature_map else None

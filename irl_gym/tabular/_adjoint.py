@@ -114,7 +114,7 @@ def release(mdp) -> None:
 if HAVE_NUMBA:
     from numba import njit, prange
 
-    from irl_gym.tabular._fast import _exp_neg, _log_pos, jit_variant
+    from irl_gym.tabular._fast import exp_neg, log_pos, jit_variant
 
     def _adjoint_step(indptr, succ, prob, R, rstride, phi, per_action, X, c_in, g, Xout, c_out, sums, start, fin,
                       has_next, final, chunk):
@@ -200,10 +200,10 @@ if HAVE_NUMBA:
                 z = 0.0
                 for a in range(A):
                     x = q[a] - m
-                    e = _exp_neg(x) if x > -80.0 else 0.0
+                    e = exp_neg(x) if x > -80.0 else 0.0
                     q[a] = e
                     z += e
-                v = m + _log_pos(z)
+                v = m + log_pos(z)
                 iz = 1.0 / z
                 for k in range(W):
                     f[k] = 0.0
@@ -254,8 +254,8 @@ if HAVE_NUMBA:
             z = 0.0
             for a in range(A):
                 x = q[a] - m
-                z += _exp_neg(x) if x > -80.0 else 0.0
-            out[i] = q[qa[i]] - (m + _log_pos(z))
+                z += exp_neg(x) if x > -80.0 else 0.0
+            out[i] = q[qa[i]] - (m + log_pos(z))
 
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", fastmath={"contract"})
     _KERNELS = {par: jit_variant(_adjoint_step, par, **_OPTS) for par in (True, False)}

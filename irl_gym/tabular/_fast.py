@@ -297,7 +297,7 @@ if HAVE_NUMBA:
     _LN2 = 0.6931471805599453
 
     @njit(inline="always", fastmath={"contract"})
-    def _exp_neg(x):
+    def exp_neg(x):
         """``exp(x)`` for ``x <= 0`` (clamped at -700): Cody-Waite reduction, degree-12 Taylor; rel. err ~1e-15."""
         x = max(x, -700.0)
         k = math.floor(x * _LOG2E + 0.5)
@@ -318,7 +318,7 @@ if HAVE_NUMBA:
         return p * _i2f((np.int64(k) + 1023) << 52)
 
     @njit(inline="always", fastmath={"contract"})
-    def _log_pos(z):
+    def log_pos(z):
         """``log(z)`` for a normal ``z > 0``: exponent split, ``2 atanh((m-1)/(m+1))`` series; abs. err ~1e-15."""
         b = _f2i(z)
         e = (b >> 52) - 1023
@@ -343,9 +343,9 @@ if HAVE_NUMBA:
     @njit(cache=True)
     def _exp_log_check(x, z, out_x, out_z):  # for the tests
         for i in range(x.shape[0]):
-            out_x[i] = _exp_neg(x[i])
+            out_x[i] = exp_neg(x[i])
         for i in range(z.shape[0]):
-            out_z[i] = _log_pos(z[i])
+            out_z[i] = log_pos(z[i])
 
     def _backward_step(P, panel_block, block_entry, block_base, code, prob, R, rstride, w, c, g, pol, vout, wout,
                        c_out, vsum):
@@ -383,11 +383,11 @@ if HAVE_NUMBA:
                     x = q[a, i] - m[i]
                     # flush exp(x) < e**-80 (~2e-35) to 0: relative to z >= 1 it is below any rounding, and it
                     # keeps float32 policies out of subnormals (which take a slow microcode path)
-                    e = _exp_neg(x) if x > -80.0 else 0.0
+                    e = exp_neg(x) if x > -80.0 else 0.0
                     q[a, i] = e
                     z[i] += e
             for i in range(n):
-                v = m[i] + _log_pos(z[i])
+                v = m[i] + log_pos(z[i])
                 m[i] = v
                 vout[s0 + i] = v
                 wout[s0 + i] = v - c_out

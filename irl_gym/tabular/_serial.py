@@ -17,9 +17,9 @@ Both products run on copies of the matrix (``T``, ``T^T``) with the rows grouped
 so that they vectorise without padding and keep each row's order; the copies are built once per MDP and
 cached with it (:func:`layout`; ``~(24 nnz + 4 A S + 4 S)`` bytes).
 No fast-math in the backups and the occupancy (no fused multiply-adds, no reassociation). ``exp`` is the polynomial
-:func:`irl_gym.tabular._fast._exp_neg` (relative error ``< 1e-15`` on ``[-700, 0]``, and vectorisable, which
+:func:`irl_gym.tabular._fast.exp_neg` (relative error ``< 1e-15`` on ``[-700, 0]``, and vectorisable, which
 libm's ``exp`` is not in numba); arguments below ``-700`` give ``~1e-304`` instead of numpy's ``0`` or
-subnormal, i.e. absolute differences ``< 1e-300``; ``log`` the polynomial :func:`~irl_gym.tabular._fast._log_pos`
+subnormal, i.e. absolute differences ``< 1e-300``; ``log`` the polynomial :func:`~irl_gym.tabular._fast.log_pos`
 (absolute error ``~1e-15``, vectorisable: 6 % faster than libm here). The tests check V, Q, policy and D
 against the scipy path to ``1e-10`` (measured ~1e-13); the scipy path stays the reference and the
 fallback without numba, for ``causal=False`` and via ``engine="scipy"``.
@@ -115,7 +115,7 @@ def layout(mdp) -> SerialLayout:
 if HAVE_NUMBA:
     from numba import njit
 
-    from irl_gym.tabular._fast import _exp_neg, _log_pos
+    from irl_gym.tabular._fast import exp_neg, log_pos
 
     _OPTS = dict(cache=True, boundscheck=False, error_model="numpy", nogil=True)
 
@@ -188,11 +188,11 @@ if HAVE_NUMBA:
         for a in range(A):
             qa, pa = q[a], p[a]
             for s in range(S):
-                e = _exp_neg(qa[s] - m[s])
+                e = exp_neg(qa[s] - m[s])
                 pa[s] = e
                 z[s] += e
         for s in range(S):
-            v[s] = _log_pos(z[s]) + m[s]
+            v[s] = log_pos(z[s]) + m[s]
             z[s] = 1.0 / z[s]
         for a in range(A):
             pa = p[a]

@@ -39,7 +39,8 @@ import numpy as np
 
 from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
 from irl_gym.tabular import _adjoint, _fast
-from irl_gym.tabular.planning import _start, forward_visitation, reward_as, soft_policy, use_fast
+from irl_gym.tabular.planning import start_distribution, forward_visitation, reward_as, soft_policy, use_fast
+from irl_gym.rewards import LinearReward
 
 
 def _use_adjoint(backend: str, causal: bool) -> bool:
@@ -143,7 +144,6 @@ class MaxEntResult:
 
     def to_reward_model(self):
         """An :class:`irl_gym.rewards.LinearReward` with reward ``-beta w^T phi`` (linear variant only)."""
-        from irl_gym.rewards import LinearReward
 
         if self.cost_weights is None:
             raise ValueError("to_reward_model: the neural variant's reward is result.reward_net itself")
@@ -155,7 +155,7 @@ def _reward(mdp: FiniteMDP, w, net, beta: float, base: np.ndarray | None = None)
     """Per-step reward (numpy, float64; plus a fixed ``base``) and, for the neural variant, the torch tensor."""
     if net is None:
         return _add_base(-beta * mdp.linear_cost(w), base), None
-    import torch
+    import torch  # lazy: heavy dependency, imported where used
 
     param = next(net.parameters())
     x = torch.as_tensor(mdp.features.reshape(-1, mdp.n_features), dtype=param.dtype, device=param.device)
@@ -202,14 +202,14 @@ def maxent_gradient(
     if _use_adjoint(backend, causal):
         expected, _ = _adjoint.expected_features(
             _adjoint.layout(mdp), reward_as(mdp, reward), mdp.discount, mdp.horizon, mdp.features,
-            _start(mdp, start_dist),
+            start_distribution(mdp, start_dist),
         )
     elif use_fast(mdp, backend, causal):
         lay = _fast.layout(mdp)
         buf = _fast.workspace(lay, (mdp.horizon, mdp.n_actions, mdp.n_states), policy_dtype)
         pol, _ = _fast.backward(lay, reward_as(mdp, reward), mdp.discount, mdp.horizon, out=buf)
         per_action = mdp.features.ndim == 3
-        counts = _fast.forward(lay, pol, _start(mdp, start_dist), per_action)
+        counts = _fast.forward(lay, pol, start_distribution(mdp, start_dist), per_action)
         expected = feature_counts(mdp, counts.T) if per_action else counts[0] @ mdp.features
     else:
         policy, _ = soft_policy(mdp, reward, causal=causal, dtype=policy_dtype, backend="exact")
@@ -280,7 +280,7 @@ def maxent_irl(
             raise ValueError(f"init_weights must have shape ({union.n_features},), got {w.shape}")
         m1, m2 = np.zeros_like(w), np.zeros_like(w)
     else:
-        import torch
+        import torch  # lazy: heavy dependency, imported where used
 
         w = None
         opt_cls = torch.optim.SGD if config.optimizer == "sgd" else torch.optim.Adam
@@ -330,7 +330,7 @@ def maxent_irl(
                 m2 = 0.999 * m2 + 0.001 * grad**2
                 w = w + config.learning_rate * (m1 / (1 - 0.9**it)) / (np.sqrt(m2 / (1 - 0.999**it)) + 1e-8)
         else:
-            import torch
+            import torch  # lazy: heavy dependency, imported where used
 
             # d(-log-lik)/d r(s[,a]) = D_model - D_demo; backprop through r = beta f(phi)
             per_state = model_counts - demo_counts

@@ -32,6 +32,7 @@ import numpy as np
 
 from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
 from irl_gym.tabular.planning import greedy_path, hard_value_iteration, loss_augmented_plan
+from irl_gym.rewards import LinearReward
 
 SCHEDULES = ("constant", "inverse_sqrt", "inverse")
 
@@ -90,7 +91,6 @@ class MMPResult:
 
     def to_reward_model(self):
         """An :class:`irl_gym.rewards.LinearReward` with reward ``-w^T phi``."""
-        from irl_gym.rewards import LinearReward
 
         names = self.feature_names or tuple(f"phi[{i}]" for i in range(len(self.cost_weights)))
         return LinearReward.from_cost_weights(self.cost_weights, names)

@@ -64,7 +64,8 @@ def _discount(mdp: FiniteMDP, discount: float | None) -> float:
     return g
 
 
-def _start(mdp: FiniteMDP, start_dist: np.ndarray | None) -> np.ndarray:
+def start_distribution(mdp: FiniteMDP, start_dist: np.ndarray | None) -> np.ndarray:
+    """``(S,)`` start distribution: ``start_dist`` checked to be one, or the MDP's initial distribution."""
     if start_dist is None:
         return mdp.initial_dist
     p0 = np.asarray(start_dist, dtype=np.float64)
@@ -281,7 +282,7 @@ def loss_augmented_plan(
     """
     C = reward_as(mdp, cost, "cost") - reward_as(mdp, loss, "loss")  # (A, S) or (1, S)
     V, _, policy = hard_value_iteration(mdp, np.broadcast_to(C, (mdp.n_actions, mdp.n_states)).T)
-    p0 = _start(mdp, start_dist)
+    p0 = start_distribution(mdp, start_dist)
     D, _ = occupancy(mdp, policy, start_dist=p0)
     return Plan(float(p0 @ V[0]), policy, state_action_visitation(D, policy, mdp.n_actions), D)
 
@@ -336,12 +337,12 @@ def occupancy(
     if use_numba(engine):
         pol = pi.transpose(0, 2, 1) if pi.ndim == 3 else pi
         pol = np.ascontiguousarray(pol, dtype=np.float64 if pi.ndim == 3 else np.int64)
-        D = _serial.occupancy(mdp, pol, _start(mdp, start_dist))
+        D = _serial.occupancy(mdp, pol, start_distribution(mdp, start_dist))
         D_cum = np.polynomial.polynomial.polyval(g, D) if g != 1.0 else D.sum(axis=0)
         return D, D_cum
     Tt = mdp.transitions.T  # a free CSC view: the product scatters each (s, a) mass onto its successors
     D = np.empty((H + 1, mdp.n_states))
-    D[0] = _start(mdp, start_dist)
+    D[0] = start_distribution(mdp, start_dist)
     for t in range(H):
         D[t + 1] = Tt @ (D[t][None, :] * _policy_as(pi, t, A)).ravel()
     D_cum = np.polynomial.polynomial.polyval(g, D) if g != 1.0 else D.sum(axis=0)
@@ -366,7 +367,7 @@ def forward_visitation(
             ``(H, S)`` int policies always take the exact path.
         backend: see the module docstring.
     """
-    d = _start(mdp, start_dist)
+    d = start_distribution(mdp, start_dist)
     if np.ndim(policy) == 3 and use_fast(mdp, backend):
         pi = _check_policy(mdp, policy)
         return _fast.forward(_fast.layout(mdp), pi.transpose(0, 2, 1), d, per_action=True).T
@@ -434,7 +435,7 @@ def sample_paths(
     pi = _check_policy(mdp, policy)
     T = mdp.transitions
     H, S, A = mdp.horizon, mdp.n_states, mdp.n_actions
-    s = rng.choice(S, size=n, p=_start(mdp, start_dist))
+    s = rng.choice(S, size=n, p=start_distribution(mdp, start_dist))
     states = np.empty((n, H + 1), dtype=np.int64)
     actions = np.empty((n, H), dtype=np.int64)
     states[:, 0] = s

@@ -163,7 +163,7 @@ def fit_maxent_neural(
         l2: weight decay on the network parameters.
         tol: stop when the objective changes by less than this (relative) over 50 iterations.
     """
-    import torch
+    import torch  # lazy: heavy dependency, imported where used
 
     torch.manual_seed(seed)
     n = len(demo_feats)

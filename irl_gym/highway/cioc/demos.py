@@ -22,6 +22,8 @@ import torch
 from irl_gym.episodes import run_episode
 from irl_gym.highway.cioc.dynamics import HighwayKinematics, ego_state
 from irl_gym.cioc.laplace import Demo
+from irl_gym.highway import make_highway_env
+from irl_gym.highway.experts import StyleExpert
 
 CAR_LENGTH_M = 5.0
 CAR_WIDTH_M = 2.0
@@ -67,8 +69,6 @@ def record_scene(style: str, seed: int, config: dict | None = None, noise: float
 
     The recording stops before the first crash (the crash step's states are not modelled).
     """
-    from irl_gym.highway import make_highway_env
-    from irl_gym.highway.experts import StyleExpert
 
     env = make_highway_env(config)
     model = demo_kinematics(int(env.unwrapped.config["simulation_frequency"]))

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from irl_gym.highway.env import ENV_ID
+from irl_gym.highway.env import merge_config
 
 CONTINUOUS_CONFIG: dict[str, Any] = {"action": {"type": "ContinuousAction"}, "observation": {"type": "Kinematics"}}
 """Overrides of ``highway-fast-v0`` for a continuous-action ego (default ranges ±5 m/s², ±π/4 rad)."""
@@ -32,11 +33,10 @@ CONTINUOUS_CONFIG: dict[str, Any] = {"action": {"type": "ContinuousAction"}, "ob
 
 def make_continuous_env(config: dict[str, Any] | None = None, render_mode: str | None = None) -> gym.Env:
     """``highway-fast-v0`` with ``ContinuousAction`` (``config`` overrides merged on top, nested dicts merge)."""
-    from irl_gym.highway.env import _merge
 
     if config is not None and not isinstance(config, dict):
         raise ValueError(f"env config must be a dict of highway-env options, got {type(config).__name__}")
-    merged = _merge(CONTINUOUS_CONFIG, config or {})
+    merged = merge_config(CONTINUOUS_CONFIG, config or {})
     if merged["action"].get("type") != "ContinuousAction":
         raise ValueError(f"make_continuous_env needs action.type 'ContinuousAction', got {merged['action'].get('type')!r}")
     return gym.make(ENV_ID, config=merged, render_mode=render_mode)

@@ -31,8 +31,10 @@ import torch
 from irl_gym.cioc.gp import DEFAULT_BETA_GRID, GPCIOC, ard_kernel, gp_stage_reward, select_capacity
 from irl_gym.highway.cioc.demos import demo_kinematics
 from irl_gym.highway.cioc.features import FEATURE_NAMES, SmoothHighwayFeatures, scene_features
+from irl_gym.cioc.linear import LinearCIOC
 from irl_gym.cioc.result import CIOCResult, GPParams
 from irl_gym.rewards import RewardModel, register_reward_kind
+from irl_gym.highway.cioc.fit import Window, fit_highway
 
 GP_FEATURES: tuple[str, ...] = ("speed", "front_close", "rear_close", "side_close")
 LINEAR_FEATURES: tuple[str, ...] = FEATURE_NAMES
@@ -112,7 +114,6 @@ def fit_highway_gp(
     fitted GP's, both without the GP prior), ``beta`` (the capacity used; None: learned),
     ``beta_mode`` and, when selected, ``capacity_selection`` (the table of ``select_capacity``).
     """
-    from irl_gym.highway.cioc.fit import fit_highway, window_loglik
 
     windows = list(windows)
     if not windows:
@@ -194,3 +195,22 @@ def _build(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> GPHighwayRewa
 
 
 register_reward_kind("cioc_gp", _build)
+
+
+def window_loglik(result: CIOCResult, windows: Sequence[Window]) -> torch.Tensor:
+    """Per-window Laplace log-likelihood ``(N,)`` of a fit (linear or GP; no prior terms) on ``windows``,
+    e.g. held-out ones; ``-inf`` where the learned reward is not concave enough at the demo (``−H`` not
+    positive definite)."""
+    windows = list(windows)
+    demos = [d for d, _ in windows]
+    if result.gp is None:
+        cioc = LinearCIOC(demo_kinematics(), [scene_features(o) for _, o in windows], demos, feature_names=FEATURE_NAMES)
+        return cioc.loglik(result.weights)
+
+    parts = [_split(o, result.feature_names) for _, o in windows]
+    cioc = GPCIOC(demo_kinematics(), [p[0] for p in parts], demos, linear_features=[p[1] for p in parts], num_inducing=2)
+    g = result.gp
+    cioc.inducing = g.inducing
+    params = torch.cat([g.values, g.log_lambda, torch.tensor([g.log_beta], dtype=torch.float64), result.weights])
+    with torch.no_grad():
+        return cioc.loglik(params)

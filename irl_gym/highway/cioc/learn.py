@@ -12,6 +12,7 @@ from typing import Sequence
 
 from irl_gym.highway.cioc.demos import load_scene, record_scene, save_scene, scene_windows
 from irl_gym.highway.cioc.fit import fit_highway, to_linear_reward
+from irl_gym.highway.cioc.gp import GPHighwayReward, fit_highway_gp
 
 
 def record_cioc_demos(
@@ -79,7 +80,6 @@ def learn_cioc(
         result = fit_highway(windows, l2=l2)
         to_linear_reward(result).save(out)
     else:
-        from irl_gym.highway.cioc.gp import GPHighwayReward, fit_highway_gp
 
         result = fit_highway_gp(windows, l2=l2, beta=gp_beta, groups=groups if len(scenes) > 1 else None)
         GPHighwayReward(result).save(out)
