@@ -127,9 +127,9 @@ def test_crash_reward_is_below_every_feasible_step():
     rng = np.random.default_rng(0)
     names = ("a", "b")
     reward = LinearReward([1.0, -2.0], names)
-    trajs = [Trajectory(np.zeros(5, np.int64), rng.random((5, 2)), np.zeros(5, np.int64), np.zeros(5, np.int64), False)
+    trajs = [Trajectory(np.zeros(5, np.int64), rng.random((5, 2)), np.zeros((5, 2), np.int64), False)
              for _ in range(4)]
-    crashed = Trajectory(np.zeros(5, np.int64), np.full((5, 2), [0.0, 10.0]), np.zeros(5, np.int64), np.zeros(5, np.int64), True)
+    crashed = Trajectory(np.zeros(5, np.int64), np.full((5, 2), [0.0, 10.0]), np.zeros((5, 2), np.int64), True)
     c = crash_reward_of(reward, trajs + [crashed])  # the crashed one (reward -20 per step) does not count
     r = np.concatenate([reward(t.features) for t in trajs])
     assert c == pytest.approx(2 * r.min() - r.max()) and c > -20

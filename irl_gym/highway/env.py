@@ -72,12 +72,40 @@ def highway_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
     if not isinstance(config, dict):
         raise ValueError(f"env config must be a dict of highway-env options, got {type(config).__name__}: {config!r}")
     merged = merge_config(DEFAULT_CONFIG, config)
+    check_ranges(merged)
     if merged["action"].get("type") != "DiscreteMetaAction":
         raise ValueError(
             "env config 'action.type' must stay 'DiscreteMetaAction' (the shared irl-gym action space), "
             f"got {merged['action'].get('type')!r}"
         )
     return merged
+
+
+_RANGES: dict[str, tuple[type, float, str]] = {
+    "lanes_count": (int, 1, "an integer ≥ 1"), "vehicles_count": (int, 0, "an integer ≥ 0"),
+    "controlled_vehicles": (int, 1, "an integer ≥ 1"), "duration": (float, 1e-9, "a number > 0"),
+    "vehicles_density": (float, 1e-9, "a number > 0"), "policy_frequency": (float, 1e-9, "a number > 0"),
+    "simulation_frequency": (float, 1e-9, "a number > 0"),
+}
+
+
+def check_ranges(config: dict[str, Any]) -> None:
+    """Refuse highway-env options outside their meaningful range (e.g. a negative lane count), naming the option,
+    instead of a numpy error from inside highway-env.
+
+    Example:
+        >>> check_ranges({"lanes_count": -1})
+        Traceback (most recent call last):
+        ...
+        ValueError: env config 'lanes_count' must be an integer ≥ 1, got -1
+    """
+    for key, (kind, low, what) in _RANGES.items():
+        if key not in config:
+            continue
+        v = config[key]
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and v >= low and (kind is float or float(v).is_integer())
+        if not ok:
+            raise ValueError(f"env config {key!r} must be {what}, got {v!r}")
 
 
 def observation_config(config: dict[str, Any] | None = None) -> dict[str, Any]:
