@@ -30,7 +30,52 @@ Path = tuple[np.ndarray, np.ndarray]
 """``(states (H+1,) int, actions (H,) int)``; a ``states`` array of length ``H`` is also accepted."""
 
 
-def _as_csr(matrix, n_rows: int, n_states: int) -> sp.csr_array:
+PROB_TOL = 1e-8
+"""Smallest allowed ``|sum - 1|`` of a probability row (and of ``initial_dist``), whatever its dtype."""
+
+
+def prob_tolerance(dtype, n_terms) -> np.ndarray:
+    """Allowed ``|sum - 1|`` for probability rows given in ``dtype`` with ``n_terms`` stored entries each.
+
+    Rounding each of ``n`` probabilities to ``dtype`` moves their sum by up to ``n * eps / 2``, so a row is
+    accepted within ``max(PROB_TOL, 4 * eps(dtype) * n)``: ``1e-8`` for float64 (unchanged from a fixed
+    tolerance), ``~4.8e-7 * n`` for float32. Integer and bool probabilities are exact (``PROB_TOL``).
+
+    Example:
+        >>> float(prob_tolerance(np.float32, 4))
+        1.9073486328125e-06
+    """
+    dt = np.dtype(dtype)
+    eps = float(np.finfo(dt).eps) if np.issubdtype(dt, np.floating) else 0.0
+    return np.maximum(PROB_TOL, 4.0 * eps * np.maximum(np.asarray(n_terms), 1))
+
+
+def _check_rows(T: sp.csr_array, n_states: int, dtype) -> np.ndarray:
+    """Row sums of an action-major ``(A*S, S)`` matrix; raises naming the first ``(s, a)`` row not summing to 1."""
+    row_sums = np.asarray(T.sum(axis=1)).ravel()
+    tol = prob_tolerance(dtype, np.diff(T.indptr))
+    bad = np.flatnonzero(~(np.abs(row_sums - 1.0) <= tol))  # NaN sums are bad too
+    if bad.size:
+        r = int(bad[0])
+        a, s = divmod(r, n_states)
+        tol_r = float(np.broadcast_to(tol, row_sums.shape)[r])
+        raise ValueError(
+            f"transitions: P(. | s={s}, a={a}) sums to {row_sums[r]:.17g} (off by {row_sums[r] - 1.0:+.3g}), "
+            f"expected 1 within {tol_r:.3g} for {np.dtype(dtype).name} probabilities "
+            f"({bad.size} state-action rows are not normalised)"
+        )
+    return row_sums
+
+
+def _as_csr(matrix, n_rows: int, n_states: int, source_dtype=None) -> sp.csr_array:
+    """Float64 CSR of an action-major ``(A*S, S)`` matrix.
+
+    ``source_dtype`` (default: ``matrix.dtype``) is the precision the probabilities were given in: rows of a
+    lower-precision float (float32, float16) are checked against :func:`prob_tolerance` of that dtype and
+    renormalised in float64, so the stored rows sum to 1 to float64 precision.
+    """
+    if source_dtype is None:
+        source_dtype = getattr(matrix, "dtype", np.float64)
     out = sp.csr_array(matrix, dtype=np.float64)
     out.eliminate_zeros()
     out.sum_duplicates()
@@ -39,6 +84,11 @@ def _as_csr(matrix, n_rows: int, n_states: int) -> sp.csr_array:
     if max(out.shape) < 2**31 and out.nnz < 2**31:  # int32 indices: less memory traffic per backup
         out.indices = out.indices.astype(np.int32, copy=False)
         out.indptr = out.indptr.astype(np.int32, copy=False)
+    dt = np.dtype(source_dtype)
+    if np.issubdtype(dt, np.floating) and np.finfo(dt).eps > np.finfo(np.float64).eps and out.nnz:
+        if np.all(np.isfinite(out.data)) and out.data.min() >= 0:  # else __post_init__ names the problem
+            row_sums = _check_rows(out, n_states, dt)
+            out.data /= np.repeat(row_sums, np.diff(out.indptr))
     return out
 
 
@@ -92,20 +142,20 @@ class FiniteMDP:
             )
         if T.nnz and (not np.all(np.isfinite(T.data)) or T.data.min() < 0):
             raise ValueError("transitions: probabilities must be finite and non-negative")
-        row_sums = np.asarray(T.sum(axis=1)).ravel()
-        bad = np.flatnonzero(np.abs(row_sums - 1.0) > 1e-8)
-        if bad.size:
-            a, s = divmod(int(bad[0]), n_states)
-            raise ValueError(
-                f"transitions: P(. | s={s}, a={a}) sums to {row_sums[bad[0]]:.6g}, expected 1 "
-                f"({bad.size} state-action rows are not normalised)"
-            )
-        p0 = np.asarray(self.initial_dist, dtype=np.float64)
-        if p0.shape != (n_states,) or not np.all(np.isfinite(p0)) or p0.min() < 0 or abs(p0.sum() - 1) > 1e-8:
+        _check_rows(T, n_states, np.float64)
+        p0_raw = np.asarray(self.initial_dist)
+        p0 = p0_raw.astype(np.float64)
+        p0_tol = float(prob_tolerance(p0_raw.dtype, np.count_nonzero(p0_raw)))
+        if (
+            p0.shape != (n_states,) or not np.all(np.isfinite(p0)) or p0.min() < 0
+            or not abs(p0.sum() - 1) <= p0_tol
+        ):
             raise ValueError(
                 f"initial_dist must be a ({n_states},) probability vector, got shape {p0.shape} "
-                f"summing to {p0.sum() if p0.size else 0:.6g}"
+                f"summing to {p0.sum() if p0.size else 0:.17g} (tolerance {p0_tol:.3g} for {p0_raw.dtype.name})"
             )
+        if p0_tol > PROB_TOL:  # given in a lower precision: renormalise in float64
+            p0 = p0 / p0.sum()
         object.__setattr__(self, "initial_dist", p0)
         object.__setattr__(self, "horizon", int(self.horizon))
         object.__setattr__(self, "n_actions", int(self.n_actions))
@@ -137,11 +187,14 @@ class FiniteMDP:
 
         ``kwargs`` are the remaining fields (``features``, ``feature_names``, ``discount``).
         """
-        T = np.asarray(transition, dtype=np.float64)
+        raw = np.asarray(transition)
+        T = raw.astype(np.float64)
         if T.ndim != 3 or T.shape[0] != T.shape[2]:
             raise ValueError(f"transition must be a dense (S, A, S) array, got shape {T.shape}")
         S, A, _ = T.shape
-        return cls(_as_csr(T.transpose(1, 0, 2).reshape(A * S, S), A * S, S), initial_dist, horizon, A, **kwargs)
+        return cls(
+            _as_csr(T.transpose(1, 0, 2).reshape(A * S, S), A * S, S, raw.dtype), initial_dist, horizon, A, **kwargs
+        )
 
     @classmethod
     def from_sparse(
@@ -153,7 +206,8 @@ class FiniteMDP:
         padding entries carry probability 0 (any valid index); repeated successors are summed.
         """
         idx = np.asarray(next_states)
-        p = np.asarray(next_probs, dtype=np.float64)
+        p_raw = np.asarray(next_probs)
+        p = p_raw.astype(np.float64)
         if idx.ndim != 3 or p.shape != idx.shape:
             raise ValueError(
                 f"next_states and next_probs must both be (S, A, B), got {idx.shape} and {p.shape}"
@@ -165,7 +219,7 @@ class FiniteMDP:
             raise ValueError(f"next_states must lie in [0, {S}), got range [{idx.min()}, {idx.max()}]")
         indptr = np.arange(0, S * A * B + 1, B, dtype=np.int64)
         T = sp.csr_array((p.transpose(1, 0, 2).ravel(), idx.transpose(1, 0, 2).ravel(), indptr), shape=(A * S, S))
-        return cls(_as_csr(T, S * A, S), initial_dist, horizon, A, **kwargs)
+        return cls(_as_csr(T, S * A, S, p_raw.dtype), initial_dist, horizon, A, **kwargs)
 
     @classmethod
     def from_csr(cls, transitions, n_actions: int, initial_dist: np.ndarray, horizon: int, **kwargs) -> "FiniteMDP":
@@ -177,9 +231,10 @@ class FiniteMDP:
         S, A = transitions.shape[1], int(n_actions)
         if transitions.shape[0] != S * A:
             raise ValueError(f"transitions: expected shape (S*A, S) = {(S * A, S)}, got {transitions.shape}")
+        dtype = getattr(transitions, "dtype", np.float64)
         if not kwargs.pop("action_major", False):
             transitions = _state_to_action_major(transitions, A)
-        return cls(_as_csr(transitions, S * A, S), initial_dist, horizon, A, **kwargs)
+        return cls(_as_csr(transitions, S * A, S, dtype), initial_dist, horizon, A, **kwargs)
 
     # ----------------------------------------------------------------------------------- properties
     @property
