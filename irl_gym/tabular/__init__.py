@@ -7,7 +7,17 @@ Conventions (imitation 1.0.1's): finite horizon ``H``, reward or cost per state 
 """
 
 from irl_gym.tabular.maxent import MaxEntConfig, MaxEntResult, maxent_gradient, maxent_irl
-from irl_gym.tabular.mdp import FiniteMDP, Path, demo_visitation, feature_counts, path_features, random_mdp
+from irl_gym.tabular.mdp import (
+    FiniteMDP,
+    Path,
+    demo_visitation,
+    feature_counts,
+    gymnasium_reward,
+    path_features,
+    paths_from_demonstrations,
+    prob_tolerance,
+    random_mdp,
+)
 from irl_gym.tabular.mmp import MMPConfig, MMPResult, hamming_loss, mmp, mmp_update, plan_path
 from irl_gym.tabular.planning import (
     Plan,
@@ -33,6 +43,7 @@ __all__ = [
     "demo_visitation",
     "feature_counts",
     "greedy_path",
+    "gymnasium_reward",
     "hamming_loss",
     "hard_value_iteration",
     "loss_augmented_plan",
@@ -42,7 +53,9 @@ __all__ = [
     "mmp_update",
     "occupancy",
     "path_features",
+    "paths_from_demonstrations",
     "plan_path",
+    "prob_tolerance",
     "random_mdp",
     "sample_paths",
     "soft_policy",
