@@ -9,7 +9,8 @@ The containers are frozen dataclasses that check shapes and finiteness in ``__po
   :meth:`Demonstrations.transitions` (flat arrays for behaviour cloning) and
   :meth:`Demonstrations.feature_sums` (per-episode ``(N, d)`` feature sums for IRL).
 
-:func:`load` reads a dataset written by :class:`wrappers.RecordDemonstrations` or by minari's own API.
+:func:`load` reads a dataset written by :class:`wrappers.RecordDemonstrations` or by minari's own API
+(``arrow`` or minari's default ``hdf5`` format).
 """
 
 from __future__ import annotations
@@ -275,6 +276,36 @@ def resolve_data_path(path: str | os.PathLike) -> pathlib.Path:
     )
 
 
+def _plain(value: Any) -> Any:
+    """numpy scalars and arrays (as minari's hdf5 storage returns episode attributes) as Python values."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(v) for v in value)
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, bytes):
+        return value.decode("utf-8")
+    return value
+
+
+def _check_storage_format(data_path: pathlib.Path, where: str) -> None:
+    """Refuse, with the fix, a dataset whose minari storage format needs a package that is not installed."""
+    try:
+        fmt = json.loads((data_path / "metadata.json").read_text()).get("data_format")
+    except (OSError, ValueError, AttributeError):
+        return  # minari itself reports an unreadable metadata.json
+    if fmt == "hdf5":
+        try:
+            import h5py  # noqa: F401
+        except ImportError:
+            raise DemonstrationError(
+                f"{where}: stored in minari's hdf5 format, which needs h5py: pip install h5py"
+            ) from None
+
+
 def _episode_from_minari(ep: Any, meta: dict, feature_names: tuple, measurement_names: tuple) -> Episode:
     infos = getattr(ep, "infos", None) or {}
     feats = infos.get("features") if isinstance(infos, dict) else None
@@ -290,8 +321,8 @@ def _episode_from_minari(ep: Any, meta: dict, feature_names: tuple, measurement_
         rewards=np.asarray(ep.rewards, dtype=np.float64),
         terminated=bool(term[-1]) if len(term) else False,
         truncated=bool(trunc[-1]) if len(trunc) else False,
-        seed=meta.get("seed"),
-        options=meta.get("options"),
+        seed=None if meta.get("seed") is None else int(meta["seed"]),
+        options=_plain(meta.get("options")),
         features=feats,
         feature_names=feature_names if feats is not None else (),
         measurements=meas,
@@ -301,7 +332,10 @@ def _episode_from_minari(ep: Any, meta: dict, feature_names: tuple, measurement_
 
 
 def load(source: Any, *, env: gym.Env | None = None, episodes: Sequence[int] | None = None) -> Demonstrations:
-    """Load demonstrations from a Minari dataset.
+    """Load demonstrations from a Minari dataset, in either of minari's storage formats (arrow, hdf5).
+
+    Observations, actions, rewards and the episode's terminated/truncated flags come back as stored; the
+    reset ``seed`` as an int and ``options`` as plain Python values (hdf5 keeps them as numpy scalars).
 
     Args:
         source: a dataset directory (ours, or ``<root>/<id>/``), its ``data`` directory, a minari dataset
@@ -322,6 +356,7 @@ def load(source: Any, *, env: gym.Env | None = None, episodes: Sequence[int] | N
     else:
         data_path = resolve_data_path(source)
         where = str(source)
+        _check_storage_format(data_path, where)
         try:
             dataset = minari.MinariDataset(data_path)
         except json.JSONDecodeError as e:
