@@ -190,7 +190,9 @@ def load_policy_spec(
     path = pathlib.Path(text)
     if path.is_dir():
         if agent_loader is None:
-            raise _bad(text, "is a directory; pass agent_loader= (e.g. irl_gym.agents.load_policy) to open agent directories")
+            raise _bad(
+                text, "is a directory; pass agent_loader= (e.g. irl_gym.agents.load_policy) to open agent directories"
+            )
         return _wrap_agent(agent_loader(text), text, env)
     if text.endswith(".zip"):
         return _load_sb3(text, env)

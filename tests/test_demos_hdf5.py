@@ -38,8 +38,10 @@ def _episodes(env, n, seed, cut=None):
 
 def _write(dataset_id, env, eps, data_format, buffer_extra=None):
     buffers = [
-        EpisodeBuffer(id=i, seed=None if i == 1 else 100 + i, options={"level": 2, "mix": {"p": 0.5}} if i == 2 else None,
-                      **ep, **(buffer_extra or {}).get(i, {}))
+        EpisodeBuffer(
+            id=i, seed=None if i == 1 else 100 + i, options={"level": 2, "mix": {"p": 0.5}} if i == 2 else None,
+            **ep, **(buffer_extra or {}).get(i, {}),
+        )
         for i, ep in enumerate(eps)
     ]
     kwargs = {} if data_format is None else {"data_format": data_format}

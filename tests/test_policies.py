@@ -168,7 +168,8 @@ def _bad_specs(tmp_path):
     return [
         (str(tmp_path / "missing.zip"), "no such file"),
         (str(tmp_path / "notzip.zip"), "not a zip archive"),
-        (str(tmp_path / "junk.zip"), r"no SB3 algorithm loads it \(A2C: .*; PPO: .*; DQN: .*; SAC: .*; TD3: "),  # hint first
+        # the policy class (actor-critic, no clip range) names A2C: tried first, then the others in turn
+        (str(tmp_path / "junk.zip"), r"no SB3 algorithm loads it \(A2C: .*; PPO: .*; DQN: .*; SAC: .*; TD3: "),
         (f"{tmp_path}/missing.py:act", "no such file"),
         (f"{tmp_path}/ctrl.py:nothere", "has no attribute 'nothere'"),
         (f"{tmp_path}/ctrl.py:value", "'value' is a int, not a callable"),

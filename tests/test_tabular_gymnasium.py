@@ -203,5 +203,6 @@ def test_float64_rows_keep_the_strict_tolerance():
     T /= T.sum(axis=2, keepdims=True)
     FiniteMDP.from_dense(T, np.full(40, 1 / 40), 5)
     T[3, 0, 0] += 1e-6
-    with pytest.raises(ValueError, match=r"s=3, a=0\) sums to 1\.00000\d+ \(off by \+1e-06\), expected 1 within 1e-08 for float64"):
+    msg = r"s=3, a=0\) sums to 1\.00000\d+ \(off by \+1e-06\), expected 1 within 1e-08 for float64"
+    with pytest.raises(ValueError, match=msg):
         FiniteMDP.from_dense(T, np.full(40, 1 / 40), 5)

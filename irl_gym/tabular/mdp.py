@@ -479,7 +479,9 @@ def _gymnasium_model(env, initial_dist: np.ndarray | None = None) -> _GymnasiumM
             try:
                 outcomes = P[s][a]
             except (KeyError, IndexError, TypeError):
-                raise ValueError(f"{name}: P[{s}][{a}] is missing (P must cover all {S} states x {A} actions)") from None
+                raise ValueError(
+                    f"{name}: P[{s}][{a}] is missing (P must cover all {S} states x {A} actions)"
+                ) from None
             if len(outcomes) == 0:
                 raise ValueError(f"{name}: P[{s}][{a}] has no outcomes")
             for o in outcomes:
