@@ -28,7 +28,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from irl_gym.episodes import run_episode
+from irl_gym import episodes
 from wrappers import RecordDemonstrations
 
 DT = 0.05  #: s per step
@@ -291,7 +291,7 @@ def run_episode(env: gym.Env, policy: Callable[[np.ndarray, int], np.ndarray], *
         last["info"] = s.info
 
     clock = iter(range(10**9))
-    end = run_episode(env, lambda obs, _env: policy(obs, next(clock)), seed=seed, options=options,
+    end = episodes.run_episode(env, lambda obs, _env: policy(obs, next(clock)), seed=seed, options=options,
                       on_reset=lambda obs, info: positions.append(obs[:2].astype(np.float64)), on_step=on_step)
     info = last["info"]
     return {"success": bool(info["success"]), "collision": bool(info["collision"]), "steps": end.steps,
