@@ -1,0 +1,97 @@
+site_name: irl-gym
+site_description: Inverse reinforcement learning for Gymnasium — record demonstrations, learn rewards, train agents on them.
+repo_name: irl-gym
+docs_dir: docs
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.indexes
+    - navigation.top
+    - content.code.copy
+    - search.highlight
+  palette:
+    - scheme: default
+      primary: indigo
+      toggle:
+        icon: material/weather-night
+        name: Dark mode
+    - scheme: slate
+      primary: indigo
+      toggle:
+        icon: material/weather-sunny
+        name: Light mode
+
+exclude_docs: |
+  gen_ref_pages.py
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - def_list
+  - footnotes
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - gen-files:
+      scripts:
+        - docs/gen_ref_pages.py
+  - literate-nav:
+      nav_file: SUMMARY.md
+  - section-index
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            docstring_options:
+              # the docstrings name grouped parameters ("start, goal") and leave types to the signature
+              warn_unknown_params: false
+              warn_missing_types: false
+            show_source: false
+            show_root_heading: false
+            show_submodules: false
+            members_order: source
+            merge_init_into_class: true
+            show_signature_annotations: false
+            separate_signature: false
+            filters: ["!^_"]
+            heading_level: 2
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Algorithms:
+      - algorithms/index.md
+      - MaxEnt and MCE IRL (tabular): algorithms/maxent-tabular.md
+      - Maximum margin planning: algorithms/mmp.md
+      - Trajectory-level MaxEnt: algorithms/maxent-trajectory.md
+      - Continuous IOC: algorithms/cioc.md
+      - Trajectory adaptation: algorithms/adaptation.md
+      - Trajectory transfer: algorithms/transfer.md
+      - Behaviour cloning: algorithms/bc.md
+  - Domains:
+      - Highway driving styles: domains/highway.md
+      - Any Gymnasium env: domains/gymnasium.md
+  - Experiments:
+      - experiments/index.md
+  - Benchmarks: benchmarks.md
+  - Command line: cli.md
+  - API reference: reference/
