@@ -4,6 +4,12 @@ repo_name: irl-gym
 docs_dir: docs
 strict: true
 
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
 theme:
   name: material
   features:
@@ -92,6 +98,15 @@ nav:
       - Any Gymnasium env: domains/gymnasium.md
   - Experiments:
       - experiments/index.md
+      - The 10⁵-step flagship run: experiments/flagship-1e5.md
+      - Seed variance: experiments/seed-variance.md
+      - The evasive agent: experiments/evasive.md
+      - MaxEnt at 10⁵ DQN steps: experiments/maxent-1e5.md
+      - The 5·10⁴-step flagship run: experiments/flagship-5e4.md
+      - SB3 and crashes: experiments/sb3-crashes.md
+      - The planner: experiments/planner.md
+      - Continuous IOC on highway-env: experiments/cioc-highway.md
+      - Adaptation, transfer and BC: experiments/adaptation-transfer.md
   - Benchmarks: benchmarks.md
   - Command line: cli.md
   - API reference: reference/
