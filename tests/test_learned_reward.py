@@ -86,10 +86,11 @@ def test_vecenv_batched_matches_single_across_episode_ends(with_info_features):
 
 
 def test_subproc_highway_with_compute_features():
-    env = gym.make("highway-fast-v0", config=SMALL_HIGHWAY)
+    # "highway_env:" imports highway-env (which registers its ids) in each worker process too
+    env = gym.make("highway_env:highway-fast-v0", config=SMALL_HIGHWAY)
     phi = ObservationActionFeatures(env.observation_space, env.action_space)
     reward = NeuralReward(phi.names, hidden=(8,), feature_map=phi.config(), seed=0)
-    make = lambda: ComputeFeatures(gym.make("highway-fast-v0", config=SMALL_HIGHWAY), phi)  # noqa: E731
+    make = lambda: ComputeFeatures(gym.make("highway_env:highway-fast-v0", config=SMALL_HIGHWAY), phi)  # noqa: E731
     venv = LearnedRewardVecEnv(SubprocVecEnv([make, make]), reward)
     obs = venv.reset()
     _, r, _, infos = venv.step(np.array([1, 1]))

@@ -82,8 +82,8 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
         f"({', '.join(f'{k} {v:.0f} s' for k, v in results['timings_s'].items() if k != 'total')}).", "",
         "Distances are normalised style-metric distances (see `irl_gym.highway.comparison`): RMS over the style metrics of",
         "(agent − expert) / (spread of the three experts). An agent reproduces its style when its nearest expert is its own.", "",
-        f"The bar: an agent meets it when it is nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
-        f"and its collision rate is at most {MAX_COLLISION_RATE:.2f}.", "",
+        f"The bar: nearest its own expert, each key metric within {100 * KEY_METRIC_TOLERANCE:.0f} % of the expert's, "
+        f"collision rate ≤ {MAX_COLLISION_RATE:.2f}.", "",
         "## Held-out seeds, default traffic", "", nearest_table(results["styles"]["table"]), "",
     ]
     if results["styles"].get("seeds"):

@@ -7,17 +7,9 @@ Conventions (imitation 1.0.1's): finite horizon ``H``, reward or cost per state 
 """
 
 from irl_gym.tabular.maxent import MaxEntConfig, MaxEntResult, maxent_gradient, maxent_irl
-from irl_gym.tabular.mdp import (
-    FiniteMDP,
-    Path,
-    demo_visitation,
-    feature_counts,
-    gymnasium_reward,
-    path_features,
-    paths_from_demonstrations,
-    prob_tolerance,
-    random_mdp,
-)
+from irl_gym.tabular.gymnasium import gymnasium_reward
+from irl_gym.tabular.mdp import FiniteMDP, Path, prob_tolerance, random_mdp
+from irl_gym.tabular.paths import demo_visitation, feature_counts, path_features, paths_from_demonstrations
 from irl_gym.tabular.mmp import MMPConfig, MMPResult, hamming_loss, mmp, mmp_update, plan_path
 from irl_gym.tabular.planning import (
     Plan,

@@ -37,7 +37,8 @@ from typing import Sequence
 
 import numpy as np
 
-from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
+from irl_gym.tabular.mdp import FiniteMDP, Path
+from irl_gym.tabular.paths import check_path, demo_visitation, feature_counts
 from irl_gym.tabular import _adjoint, _fast
 from irl_gym.tabular.planning import start_distribution, forward_visitation, reward_as, soft_policy, use_fast
 from irl_gym.rewards import LinearReward

@@ -26,6 +26,8 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from irl_gym.tabular.gymnasium import env_name, gymnasium_model
+
 Path = tuple[np.ndarray, np.ndarray]
 """``(states (H+1,) int, actions (H,) int)``; a ``states`` array of length ``H`` is also accepted."""
 
@@ -254,7 +256,7 @@ class FiniteMDP:
 
         **Termination.** The MDP has no terminal flag, so each *terminal state* (one entered by a terminated
         outcome from a state reachable from the start distribution) is made absorbing: every action keeps it
-        where it is with probability 1, and its true reward (:func:`gymnasium_reward`) is 0 there. The reward
+        where it is with probability 1, and its true reward (:func:`irl_gym.tabular.gymnasium.gymnasium_reward`) is 0 there. The reward
         of the terminated step itself is paid on that step's ``(s, a)``, so the expected return over the
         ``H`` steps equals the env's expected episode return (episodes cut at ``H`` steps), and the occupancy
         of every non-terminal state is the env's. After termination the occupancy piles up on the terminal
@@ -285,14 +287,14 @@ class FiniteMDP:
             >>> mdp.n_states, mdp.n_actions, mdp.horizon, bool(mdp.absorbing_states()[15])
             (16, 4, 100, True)
         """
-        model = _gymnasium_model(env, initial_dist)
+        model = gymnasium_model(env, initial_dist)
         S, A = model.reward.shape
         if horizon is None:
             spec = getattr(env, "spec", None)
             horizon = getattr(spec, "max_episode_steps", None)
             if horizon is None:
                 raise ValueError(
-                    f"horizon: {_env_name(env)} has no time limit (env.spec.max_episode_steps is None); "
+                    f"horizon: {env_name(env)} has no time limit (env.spec.max_episode_steps is None); "
                     "pass horizon=H"
                 )
         names = None
@@ -308,7 +310,7 @@ class FiniteMDP:
                 )
         else:
             phi = features
-        return cls(model.transitions, model.initial_dist, int(horizon), A, phi, names, discount)
+        return cls(_as_csr(model.transitions, A * S, S, model.dtype), model.initial_dist, int(horizon), A, phi, names, discount)
 
     # ----------------------------------------------------------------------------------- properties
     @property
@@ -439,245 +441,3 @@ def random_mdp(
     return FiniteMDP(_as_csr(T, S * A, S), p0, horizon, A, phi, None, discount)
 
 
-# ------------------------------------------------------------------------------------------- gymnasium
-def _env_name(env) -> str:
-    spec = getattr(env, "spec", None)
-    return getattr(spec, "id", None) or type(getattr(env, "unwrapped", env)).__name__
-
-
-@dataclass(frozen=True)
-class _GymnasiumModel:
-    transitions: sp.csr_array  # action-major (A*S, S) float64, terminal states absorbing
-    reward: np.ndarray  # (S, A) expected reward of one step, 0 at terminal states
-    initial_dist: np.ndarray  # (S,)
-    terminal: np.ndarray  # (S,) bool
-
-
-def _discrete_n(space, what: str, name: str) -> int:
-    import gymnasium as gym
-
-    if not isinstance(space, gym.spaces.Discrete) or int(space.start) != 0:
-        raise ValueError(f"{name}: {what} must be Discrete with start=0 for a tabular model, got {space}")
-    return int(space.n)
-
-
-def _gymnasium_model(env, initial_dist: np.ndarray | None = None) -> _GymnasiumModel:
-    """Read ``env.unwrapped.P`` into arrays; terminal states (see :meth:`FiniteMDP.from_gymnasium`) absorb."""
-    name = _env_name(env)
-    base = getattr(env, "unwrapped", env)
-    P = getattr(base, "P", None)
-    if P is None:
-        raise ValueError(
-            f"{name}: the unwrapped env has no transition table P (P[s][a] = [(prob, next_state, reward, "
-            "terminated), ...], as in FrozenLake, Taxi, CliffWalking); a tabular model needs one"
-        )
-    S = _discrete_n(env.observation_space, "observation_space", name)
-    A = _discrete_n(env.action_space, "action_space", name)
-    rows, succ, prob, rew, term = [], [], [], [], []
-    for s in range(S):
-        for a in range(A):
-            try:
-                outcomes = P[s][a]
-            except (KeyError, IndexError, TypeError):
-                raise ValueError(
-                    f"{name}: P[{s}][{a}] is missing (P must cover all {S} states x {A} actions)"
-                ) from None
-            if len(outcomes) == 0:
-                raise ValueError(f"{name}: P[{s}][{a}] has no outcomes")
-            for o in outcomes:
-                if len(o) != 4:
-                    raise ValueError(
-                        f"{name}: P[{s}][{a}] holds {o!r}; expected (prob, next_state, reward, terminated)"
-                    )
-                rows.append(a * S + s)
-                succ.append(o[1])
-                prob.append(o[0])
-                rew.append(o[2])
-                term.append(o[3])
-    rows = np.asarray(rows, dtype=np.int64)
-    succ = np.asarray(succ)
-    prob_raw = np.asarray(prob)
-    prob = prob_raw.astype(np.float64)
-    rew = np.asarray(rew, dtype=np.float64)
-    term = np.asarray(term, dtype=bool)
-    if not np.issubdtype(succ.dtype, np.integer) or succ.min() < 0 or succ.max() >= S:
-        raise ValueError(f"{name}: P's next states must be ints in [0, {S})")
-    if initial_dist is None:
-        initial_dist = getattr(base, "initial_state_distrib", None)
-        if initial_dist is None:
-            initial_dist = getattr(base, "isd", None)
-        if initial_dist is None:
-            raise ValueError(
-                f"{name}: no start distribution on the unwrapped env (initial_state_distrib or isd); "
-                "pass initial_dist=(S,) probabilities"
-            )
-    p0 = np.asarray(initial_dist)
-    if p0.shape != (S,):
-        raise ValueError(f"{name}: initial_dist must have shape ({S},), got {p0.shape}")
-
-    # States reachable from the start without termination ("live"), then the states terminated outcomes enter.
-    live = np.zeros(S, dtype=bool)
-    live[p0 > 0] = True
-    row_state = rows % S
-    go = (prob > 0) & ~term
-    while True:
-        grown = live.copy()
-        grown[succ[go & live[row_state]]] = True
-        if np.array_equal(grown, live):
-            break
-        live = grown
-    terminal = np.zeros(S, dtype=bool)
-    terminal[succ[(prob > 0) & term & live[row_state]]] = True
-    both = np.flatnonzero(terminal & live)
-    if both.size:
-        raise ValueError(
-            f"{name}: state {int(both[0])} is entered both by terminated and by non-terminated outcomes from "
-            "reachable states (or starts an episode), so it cannot be made absorbing; a tabular model of this "
-            "env needs an extra absorbing state per such transition, which from_gymnasium does not build"
-        )
-    R = np.zeros(A * S)
-    np.add.at(R, rows, prob * rew)
-    R = R.reshape(A, S).T.copy()
-    R[terminal] = 0.0
-    keep = ~terminal[row_state]
-    n_term = int(terminal.sum())
-    t_rows = (np.arange(A)[:, None] * S + np.flatnonzero(terminal)[None, :]).ravel()
-    t_succ = np.tile(np.flatnonzero(terminal), A)
-    T = sp.coo_array(
-        (
-            np.concatenate([prob[keep], np.ones(A * n_term)]),
-            (np.concatenate([rows[keep], t_rows]), np.concatenate([succ[keep], t_succ])),
-        ),
-        shape=(A * S, S),
-    ).tocsr()
-    dtype = prob_raw.dtype if np.issubdtype(prob_raw.dtype, np.floating) else np.float64
-    return _GymnasiumModel(transitions=_as_csr(T, A * S, S, dtype), reward=R, initial_dist=p0, terminal=terminal)
-
-
-def gymnasium_reward(env, *, initial_dist: np.ndarray | None = None) -> np.ndarray:
-    """The env's true expected reward per step ``R[s, a] = sum_o prob_o * reward_o`` over ``P[s][a]``.
-
-    Laid out as :meth:`FiniteMDP.from_gymnasium`'s states (``(S, A)`` float64, 0 at its absorbing terminal
-    states), so ``soft_value_iteration(mdp, gymnasium_reward(env))`` plans for the env's own return.
-
-    Example:
-        >>> import gymnasium as gym
-        >>> R = gymnasium_reward(gym.make("FrozenLake-v1", is_slippery=False))
-        >>> R.shape, float(R[14, 2])  # moving right from 14 enters the goal
-        ((16, 4), 1.0)
-    """
-    return _gymnasium_model(env, initial_dist).reward
-
-
-def paths_from_demonstrations(demos, mdp: FiniteMDP) -> list[Path]:
-    """``(states, actions)`` paths of :class:`irl_gym.demos.Demonstrations` recorded in a tabular env.
-
-    Observations must be Discrete state ids (``(T+1,)`` integers, as FrozenLake/Taxi/CliffWalking give) and
-    actions ints. An episode of ``T = H`` steps is taken as is; a terminated one with ``T < H`` steps whose
-    final state is absorbing in ``mdp`` (:meth:`FiniteMDP.from_gymnasium` makes terminal states absorbing) is
-    padded to ``H`` steps by staying there with action 0, which is where the env's episode leaves the
-    occupancy.
-
-    Args:
-        demos: :class:`irl_gym.demos.Demonstrations` or a sequence of :class:`irl_gym.demos.Episode`.
-        mdp: the MDP the episodes ran in (its ``horizon`` fixes the path length).
-
-    Returns:
-        One path per episode: ``states (H+1,)``, ``actions (H,)`` int64, for :func:`irl_gym.tabular.maxent_irl`
-        or :func:`irl_gym.tabular.mmp`.
-
-    Raises:
-        ValueError: non-integer observations or actions, ids out of range, an episode longer than ``H``, one
-            shorter than ``H`` that was not terminated in an absorbing state, or a step that has probability 0
-            under ``mdp`` (the demonstrations come from another env).
-    """
-    S, A, H = mdp.n_states, mdp.n_actions, mdp.horizon
-    absorbing = mdp.absorbing_states()
-    T = mdp.transitions
-    paths: list[Path] = []
-    for i, ep in enumerate(demos):
-        where = f"episode {getattr(ep, 'id', i)}"
-        obs, act = np.asarray(ep.observations), np.asarray(ep.actions)
-        for what, arr, n in (("observations", obs, S), ("actions", act, A)):
-            if arr.ndim != 1 or not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.bool_)):
-                raise ValueError(
-                    f"{where}: {what} must be a 1-D array of Discrete ids, got dtype {arr.dtype} shape {arr.shape}"
-                )
-            if arr.size and (arr.min() < 0 or arr.max() >= n):
-                raise ValueError(f"{where}: {what} must lie in [0, {n}), got range [{arr.min()}, {arr.max()}]")
-        obs, act = obs.astype(np.int64), act.astype(np.int64)
-        n = len(act)
-        if n > H:
-            raise ValueError(f"{where}: {n} steps exceed the MDP's horizon H = {H}; build it with horizon >= {n}")
-        if n:
-            p = np.asarray(T[act * S + obs[:-1], obs[1:]]).ravel()
-            if (p <= 0).any():
-                t = int(np.flatnonzero(p <= 0)[0])
-                raise ValueError(
-                    f"{where}: step {t} (s={obs[t]}, a={act[t]}) -> s'={obs[t + 1]} has probability 0 in the MDP"
-                )
-        if n < H:
-            if not (getattr(ep, "terminated", False) and absorbing[obs[-1]]):
-                raise ValueError(
-                    f"{where}: {n} < H = {H} steps, and it did not terminate in an absorbing state (state "
-                    f"{obs[-1]}, terminated={bool(getattr(ep, 'terminated', False))}); a path needs H steps"
-                )
-            obs = np.concatenate([obs, np.full(H - n, obs[-1])])
-            act = np.concatenate([act, np.zeros(H - n, dtype=np.int64)])
-        paths.append((obs, act))
-    return paths
-
-
-# --------------------------------------------------------------------------------------- demonstrations
-def check_path(mdp: FiniteMDP, path: Path, name: str = "path") -> tuple[np.ndarray, np.ndarray]:
-    """Validate one ``(states, actions)`` path; returns int64 ``states[:H]`` and ``actions`` (both ``(H,)``)."""
-    try:
-        states, actions = path
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a (states, actions) pair") from None
-    states, actions = np.asarray(states), np.asarray(actions)
-    H = mdp.horizon
-    if actions.shape != (H,) or states.shape not in ((H,), (H + 1,)):
-        raise ValueError(
-            f"{name}: expected states of length H+1 = {H + 1} (or H) and actions of length H = {H}, "
-            f"got {states.shape} and {actions.shape}"
-        )
-    if not (np.issubdtype(states.dtype, np.integer) and np.issubdtype(actions.dtype, np.integer)):
-        raise ValueError(f"{name}: states and actions must be integer arrays")
-    if states.min() < 0 or states.max() >= mdp.n_states or actions.min() < 0 or actions.max() >= mdp.n_actions:
-        raise ValueError(f"{name}: states must lie in [0, {mdp.n_states}) and actions in [0, {mdp.n_actions})")
-    return states[:H].astype(np.int64), actions.astype(np.int64)
-
-
-def demo_visitation(mdp: FiniteMDP, paths: Sequence[Path]) -> tuple[np.ndarray, np.ndarray]:
-    """Empirical state-action counts and start distribution of some paths on one MDP.
-
-    Returns:
-        ``(counts (S, A), start_dist (S,))``: ``counts[s, a]`` is the mean over paths of the number of steps
-        ``t < H`` with ``(s_t, a_t) = (s, a)`` (each path contributes ``H``); ``start_dist`` is the
-        empirical distribution of ``s_0``.
-    """
-    if len(paths) == 0:
-        raise ValueError("paths: need at least one demonstration path")
-    counts = np.zeros((mdp.n_states, mdp.n_actions))
-    start = np.zeros(mdp.n_states)
-    for i, path in enumerate(paths):
-        s, a = check_path(mdp, path, f"paths[{i}]")
-        np.add.at(counts, (s, a), 1.0)
-        start[s[0]] += 1.0
-    return counts / len(paths), start / len(paths)
-
-
-def feature_counts(mdp: FiniteMDP, sa_counts: np.ndarray) -> np.ndarray:
-    """``(d,)`` feature counts from ``(S, A)`` state-action visitation counts."""
-    if mdp.features is None:
-        raise ValueError("this FiniteMDP has no features")
-    if mdp.features.ndim == 2:
-        return sa_counts.sum(axis=1) @ mdp.features
-    return np.einsum("sa,sad->d", sa_counts, mdp.features)
-
-
-def path_features(mdp: FiniteMDP, path: Path) -> np.ndarray:
-    """``phi(xi) = sum_{t<H} phi(s_t[, a_t])``, ``(d,)``."""
-    counts, _ = demo_visitation(mdp, [path])
-    return feature_counts(mdp, counts)

@@ -30,7 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
-from irl_gym.tabular.mdp import FiniteMDP, Path, check_path, demo_visitation, feature_counts
+from irl_gym.tabular.mdp import FiniteMDP, Path
+from irl_gym.tabular.paths import check_path, demo_visitation, feature_counts
 from irl_gym.tabular.planning import greedy_path, hard_value_iteration, loss_augmented_plan
 from irl_gym.rewards import LinearReward
 

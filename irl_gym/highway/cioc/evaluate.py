@@ -14,7 +14,7 @@ from irl_gym.cioc.trajopt import optimize_actions
 from irl_gym.highway.cioc.demos import demo_kinematics, record_scene, scene_windows, trajectory_episode
 from irl_gym.highway.cioc.features import scene_features
 from irl_gym.highway.cioc.fit import Window, fit_highway
-from irl_gym.highway.cioc.gp import fit_highway_gp, gp_window_reward
+from irl_gym.highway.cioc import gp as highway_gp
 from irl_gym.cioc.linear import linear_reward
 from irl_gym.highway.comparison import nearest_expert
 from irl_gym.highway.experts import STYLES
@@ -44,7 +44,7 @@ def reoptimise(result: CIOCResult, windows: Sequence[Window], max_iter: int = 50
     for demo, others in windows:
         if result.gp is not None:
 
-            reward = gp_window_reward(result, others)
+            reward = highway_gp.gp_window_reward(result, others)
         else:
             reward = linear_reward(scene_features(others), result.weights)
         starts = initial_actions(demo.horizon)
@@ -103,7 +103,7 @@ def evaluate_styles(
             out += scene_windows(scene if scene is not None else record_scene(style, int(seed)), horizon)
         return out
 
-    fit = fit_highway_gp if reward == "gp" else fit_highway
+    fit = highway_gp.fit_highway_gp if reward == "gp" else fit_highway
     fits, experts, learned = {}, {}, {}
     # The experts compared against are always all three styles (and any other fitted one).
     test = {s: windows(s, test_seeds) for s in dict.fromkeys([*STYLES, *styles])}
