@@ -1,6 +1,6 @@
 """Separability of the scripted driving styles: style metrics of 20 seeded episodes per style.
 
-Checks (issue 3): the tailgater's ``time_behind`` >= 0.5 and >= 3x every other style's; the aggressive
+Checks: the tailgater's ``time_behind`` >= 0.5 and >= 3x every other style's; the aggressive
 expert has the highest ``speed_kph`` and ``lane_changes_per_min``; the evasive expert the highest
 ``mean_clearance_m``; every ``collision_rate`` <= 0.05. Prints a Markdown table and the checks.
 

@@ -31,8 +31,8 @@ def proposal_library(demo_actions: np.ndarray, k: int, rng: np.random.Generator)
 
     Example:
         >>> specs = proposal_library(np.ones(5, int), 4, np.random.default_rng(0))
-        >>> [s["kind"] for s in specs]
-        ['expert', 'expert', 'expert', 'expert']
+        >>> " ".join(s["kind"] for s in specs)
+        'expert expert expert expert'
     """
     specs: list[dict] = []
     for style in STYLES:  # the three default experts, noise-free

@@ -33,7 +33,7 @@ OBSERVATION: dict[str, Any] = {"type": "Kinematics"}
 """The observation every learner sees by default: highway-env's own ``Kinematics`` (the ego and its 4 nearest
 cars; cars more than two car lengths, 10 m, behind the ego are not listed). ``{"observation": {"see_behind":
 True, "vehicles_count": 7}}`` in an env config shows the cars behind too; measured on the evasive MaxEnt agent
-(README, "How much of this is the seed") it did not bring the agent nearer its expert, so the default stays
+(docs/experiments/evasive.md) it did not bring the agent nearer its expert, so the default stays
 highway-env's."""
 
 LEGACY_OBSERVATION: dict[str, Any] = {"type": "Kinematics", "see_behind": False, "vehicles_count": 5}
