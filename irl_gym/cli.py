@@ -29,7 +29,7 @@ from irl_gym.trajectory.rollout import default_cache_dir
 from irl_gym.highway.agents import read_agent
 from irl_gym.highway.cioc.learn import learn_cioc
 from irl_gym.features import make_feature_map
-from irl_gym.highway.agents import TrainConfig, train_agent
+from irl_gym.highway.training import TrainConfig, train_agent
 from irl_gym.highway.agents import save_bc_agent
 from irl_gym.bc import BCConfig, train_bc
 from irl_gym.highway.agents import observation_of

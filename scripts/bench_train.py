@@ -23,7 +23,7 @@ def main() -> None:
 
     import numpy as np
 
-    from irl_gym.highway.agents import TrainConfig, train_agent
+    from irl_gym.highway.training import TrainConfig, train_agent
     from irl_gym.highway.features import HighwayFeatures
     from irl_gym.rewards import LinearReward
 

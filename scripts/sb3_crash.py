@@ -18,7 +18,8 @@ import sys
 import time
 from types import SimpleNamespace
 
-from irl_gym.highway.agents import TrainConfig, train_agent, evaluate_agent
+from irl_gym.highway.agents import evaluate_agent
+from irl_gym.highway.training import TrainConfig, train_agent
 from irl_gym.highway.comparison import nearest_expert
 from irl_gym.highway.bar import key_metric_error
 from irl_gym.highway.experts import STYLES

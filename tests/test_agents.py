@@ -6,7 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.highway.agents import TrainConfig, evaluate_agent, horizon_of, read_agent, save_bc_agent, train_agent
+from irl_gym.highway.agents import evaluate_agent, horizon_of, read_agent, save_bc_agent
+from irl_gym.highway.training import TrainConfig, train_agent
 from irl_gym.bc import BCConfig, train_bc
 from irl_gym.features import ObservationActionFeatures
 from irl_gym.highway.features import HighwayFeatures
@@ -98,7 +99,7 @@ def test_terminal_factor_discounted():
 def test_infeasible_terminal_pays_the_crash_reward_to_the_horizon(tmp_path):
     """terminal='infeasible': the terminal step is worth crash_reward for itself and every absorbing step
     after it; crash_reward survives save/load and moves with the offset; 'auto' picks it when set."""
-    from irl_gym.highway.agents import resolve_terminal
+    from irl_gym.highway.training import resolve_terminal
     from irl_gym.rewards import load_reward
 
     base = gym.make("CartPole-v1", max_episode_steps=30)

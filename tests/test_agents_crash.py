@@ -4,8 +4,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from irl_gym.highway.agents import (CRASH_RULE, TrainConfig, crash_reward_for_risk, crash_risk_of, demo_transitions,
-                            huber_reward_scale, prefill_replay_buffer, read_agent, train_agent)
+from irl_gym.highway.agents import read_agent
+from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_of, huber_reward_scale
+from irl_gym.highway.training import TrainConfig, demo_transitions, prefill_replay_buffer, train_agent
 from irl_gym.highway.features import HighwayFeatures
 from irl_gym.rewards import LinearReward
 
@@ -222,7 +223,7 @@ def test_cli_train_reward_scale(tmp_path):
 
 
 def test_hyperparameters_override_the_sb3_defaults(tmp_path):
-    from irl_gym.highway.agents import DQN_DEFAULTS, sb3_hyperparameters
+    from irl_gym.highway.training import DQN_DEFAULTS, sb3_hyperparameters
 
     assert sb3_hyperparameters("dqn") == DQN_DEFAULTS
     h = sb3_hyperparameters("dqn", {"gamma": 0.95, "exploration_fraction": 0.3})

@@ -6,22 +6,7 @@ An agent directory holds ``agent.json`` (``{"kind": "sb3"|"bc"|"expert", "env_co
 the kind's files (``model.zip`` for SB3, ``policy.npz`` for BC, ``reward.npz`` — the reward an SB3 agent was
 trained on). A scripted expert can also be named directly as ``expert:STYLE``.
 
-**Crash states (survival bias).** highway-env ends an episode on a crash, so with a learned reward that is
-negative at every step, ending early looks good to an RL agent. :class:`wrappers.LearnedReward` with
-``terminal="absorbing"`` (the default here) values a terminal (crash) step as an absorbing state that
-keeps paying its reward for the rest of the episode's horizon, discounted: the terminal reward becomes
-``r(phi_T) + r(phi_abs) * sum_{k=1}^{H-t-1} gamma^k``, with ``phi_abs`` the absorbing state's features (the
-crash scene with the ego braked to a stop, :meth:`irl_gym.highway.features.HighwayFeatures.absorbing`).
-That is the same accounting the IRL learners use (a crashed candidate trajectory is padded with the
-absorbing features to the horizon), and it makes any constant reward offset irrelevant to the choice
-between crashing and driving on.
-
-Rewards learned with crashes *infeasible* (``irl_gym.trajectory.learn``, ``crash="infeasible"``, the default:
-the demonstrators never crash, so crashing trajectories are outside the model's support and the reward
-says nothing about them) carry a ``crash_reward``, a per-step value below every step of the crash-free
-support (:func:`irl_gym.trajectory.learn.crash_reward_of`). ``terminal="auto"`` (the default) then uses
-``terminal="infeasible"``: the crash step and the absorbing state after it are all worth ``crash_reward``,
-so crashing is worse than any way of driving on the learner saw, whatever the reward's sign or offset.
+Training SB3 agents on a learned reward (and how a crash is valued) is :mod:`irl_gym.highway.training`.
 """
 
 from __future__ import annotations
@@ -29,46 +14,22 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import shutil
-from dataclasses import dataclass
-from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from irl_gym.atomic import write_json_atomic
-from irl_gym.episodes import run_episode
-from irl_gym.highway.crash import (CRASH_RULE, CRASH_RULE_CAPPED, crash_reward_for_risk, crash_risk_of,  # noqa: F401
-                                   huber_reward_scale, resolve_reward_scale)
-from irl_gym.highway.env import observation_config
-from irl_gym.trajectory.learn import env_config_of
-from irl_gym.highway.experts import style_params
-from irl_gym.highway.experts import StyleExpert
 from irl_gym.bc import BCPolicy
-from irl_gym.highway.env import LEGACY_OBSERVATION, merge_config
-from irl_gym.highway.env import merge_config, highway_config
-from irl_gym.highway.env import highway_config
-import gymnasium as gym
-from irl_gym.highway.env import make_highway_env
-from wrappers import LearnedReward
-from wrappers.learned_reward import TERMINAL_MODES
-from irl_gym.rewards import load_reward
-from irl_gym.highway.training import StyleEvalCallback
-from irl_gym import demos as demos_mod
-import inspect
-from irl_gym.highway.metrics import rollout_episodes
-from irl_gym.highway.metrics import style_metrics
+from irl_gym.demos import Demonstrations
 from irl_gym.features import make_feature_map
+from irl_gym.highway.env import LEGACY_OBSERVATION, highway_config, make_highway_env, merge_config, observation_config
+from irl_gym.highway.experts import StyleExpert, style_params
 from irl_gym.highway.features import HighwayMeasurements
+from irl_gym.highway.metrics import rollout_episodes, style_metrics
+from irl_gym.rewards import load_reward
+from irl_gym.trajectory.learn import env_config_of
 
 AGENT_FILE = "agent.json"
-
-#: highway-env's DQN reference (scripts/sb3_highway_dqn.py): net [256, 256], gamma 0.8, 2e4 steps.
-DQN_DEFAULTS: dict[str, Any] = dict(
-    learning_rate=5e-4, buffer_size=15_000, learning_starts=200, batch_size=32, gamma=0.8, train_freq=1,
-    gradient_steps=1, target_update_interval=50, exploration_fraction=0.7,
-)
-PPO_DEFAULTS: dict[str, Any] = dict(learning_rate=5e-4, n_steps=256, batch_size=64, n_epochs=10, gamma=0.8)
-NET_ARCH = [256, 256]
 
 
 def observation_of(demos: Demonstrations) -> dict | None:
@@ -155,283 +116,6 @@ def horizon_of(env_config: dict | None) -> int:
     duration = cfg.get("duration", spec_cfg.get("duration", 30))
     freq = cfg.get("policy_frequency", spec_cfg.get("policy_frequency", 1))
     return int(round(duration * freq))
-
-
-def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int,
-                 scale: float = 1.0):
-    def make():
-
-        env = make_highway_env(env_config)
-        env = LearnedReward(env, reward_dict, terminal=terminal, gamma=gamma, horizon=horizon, scale=scale)
-        env.reset(seed=seed)
-        return env
-
-    return make
-
-
-def resolve_terminal(terminal: str, reward) -> str:
-    """``terminal`` with ``"auto"`` resolved for ``reward`` (see :class:`TrainConfig`)."""
-
-    if terminal == "auto":
-        return "infeasible" if getattr(reward, "crash_reward", None) is not None else "absorbing"
-    if terminal not in TERMINAL_MODES:
-        raise ValueError(f"terminal must be 'auto' or one of {TERMINAL_MODES}, got {terminal!r}")
-    return terminal
-
-
-@dataclass
-class TrainConfig:
-    """Options of :func:`train_agent`.
-
-    Attributes:
-        algo: ``"dqn"`` or ``"ppo"``.
-        steps: environment steps.
-        n_envs: parallel envs (``SubprocVecEnv`` when > 1).
-        env_config: highway-env overrides (default: the reward's demos' config is not known here; pass it).
-        seed: seeds SB3 and the envs.
-        terminal: ``"auto"`` (default: ``"infeasible"`` for a reward that carries a ``crash_reward``, i.e. one
-            learned with crashes infeasible, else ``"absorbing"``), ``"infeasible"``, ``"absorbing"`` (see the
-            module docstring) or ``"plain"`` (the terminal step's own reward).
-        eval_every: steps between style evaluations (0: none); ``eval_seeds`` are the held-out seeds.
-        checkpoint_every: steps between checkpoints (0: none).
-        demos: a demonstration dataset (Minari path/id, e.g. the expert demos the reward was learned from) to
-            prefill a DQN's replay buffer with before ``learn`` (DQfD-style, the SB3 agent itself unmodified):
-            each demo is replayed from its reset seed in the training env, its transitions relabelled by the
-            learned reward with the same terminal valuation as the agent's own (see
-            :func:`demo_transitions`), and added with ``replay_buffer.add``. Needs the demos' env config
-            (``env_config``), since replaying checks that the observations match. ``None`` (default): none.
-            A :class:`irl_gym.demos.Demonstrations` object is taken as is.
-        crash_risk: the crash risk ``q`` in (0, 1) the agent may accept for a gain in reward (needs ``demos``
-            and ``terminal`` resolving to ``"infeasible"``); ``None`` (default): the reward's own
-            ``crash_reward``. See :func:`crash_reward_for_risk`: the crash is made worth
-            ``lo - (hi - lo)(1 - q)/q`` per step (``lo``, ``hi``: the demos' per-step learned rewards), so a
-            gamble that risks a crash with probability ``q`` or more is not worth any gain over the effective
-            horizon. It replaces the reward's ``crash_reward`` (``q`` = 1/2 over the learner's support, which can
-            stand for a much smaller risk over the demos); the agent's ``agent.json`` records both values and the
-            risk the learner's value stands for (``crash_risk_learned``).
-        demo_prefill: with ``demos``, prefill the replay buffer with them (default); ``False``: the demos only
-            set ``crash_risk``'s crash value.
-        reward_scale: a positive factor on the reward the agent is trained on (terminal valuation and demo
-            transitions included; it leaves the optimal policy unchanged), ``"huber"`` (DQN only: the factor of
-            :func:`huber_reward_scale`, which keeps every return inside the quadratic zone of DQN's Huber TD
-            loss so that a crash risk moves the Q-value by its expected cost) or ``None`` (default: 1).
-        hyperparameters: overrides of the SB3 algorithm's keyword arguments (``DQN_DEFAULTS`` / ``PPO_DEFAULTS``),
-            e.g. ``{"gamma": 0.95}``; the discount also sets the terminal valuation and ``reward_scale="huber"``.
-            Unknown names are refused. ``None`` (default): the defaults.
-        torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
-            default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
-            on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
-            one other busy process: 1 env 8.3 steps/s with torch's default 2 threads, 45.7 with
-            ``OMP_NUM_THREADS=1``).
-    """
-
-    algo: str = "dqn"
-    steps: int = 20_000
-    n_envs: int = 1
-    env_config: dict | None = None
-    seed: int = 0
-    terminal: str = "auto"
-    eval_every: int = 5_000
-    eval_seeds: tuple[int, ...] = (200, 201, 202)
-    checkpoint_every: int = 10_000
-    net_arch: tuple[int, ...] = tuple(NET_ARCH)
-    demos: Any = None
-    crash_risk: float | None = None
-    demo_prefill: bool = True
-    reward_scale: float | str | None = None
-    torch_threads: int | None = 1
-    hyperparameters: dict | None = None
-
-
-def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
-                *, progress: bool = True) -> pathlib.Path:
-    """Train an unmodified SB3 agent on ``LearnedReward(highway-fast-v0)``; returns the agent directory.
-
-    Writes ``out/agent.json``, ``out/model.zip``, ``out/reward.npz`` (a copy of the reward), tensorboard
-    logs under ``out/tb`` (learned and env reward per episode, style metrics of periodic evaluations) and
-    checkpoints under ``out/checkpoints``.
-    """
-    from stable_baselines3 import DQN, PPO  # lazy: heavy dependency, imported where used
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback  # lazy: heavy dependency, imported where used
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecMonitor  # lazy: heavy dependency, imported where used
-
-
-    cfg = config or TrainConfig()
-    if cfg.algo not in ("dqn", "ppo"):
-        raise ValueError(f"algo must be 'dqn' or 'ppo', got {cfg.algo!r}")
-    if cfg.steps < 1 or cfg.n_envs < 1:
-        raise ValueError(f"steps and n_envs must be ≥ 1, got {cfg.steps}, {cfg.n_envs}")
-    reward = load_reward(reward_file)
-    terminal = resolve_terminal(cfg.terminal, reward)
-    out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    hyper = sb3_hyperparameters(cfg.algo, cfg.hyperparameters)
-    H = horizon_of(cfg.env_config)
-    trans, crash_info = None, {}
-    if cfg.crash_risk is not None and cfg.demos is None:
-        raise ValueError("crash_risk needs demos (their per-step rewards set the crash's value)")
-    if cfg.demos is not None:
-        if cfg.algo != "dqn" and cfg.demo_prefill:
-            raise ValueError("demos prefill an off-policy replay buffer: only algo='dqn' takes them")
-
-        d = demos_mod.load(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else cfg.demos
-        if cfg.crash_risk is not None:
-            if terminal != "infeasible":
-                raise ValueError(f"crash_risk sets the crash value of terminal='infeasible', got terminal={terminal!r}")
-            steps_r = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal="plain")["rewards"]
-            crash_info = {"crash_risk": float(cfg.crash_risk), "crash_reward_learned": float(reward.crash_reward),
-                          "crash_risk_learned": crash_risk_of(reward.crash_reward, steps_r), "crash_rule": CRASH_RULE}
-            reward.crash_reward = crash_reward_for_risk(steps_r, cfg.crash_risk)
-            crash_info["crash_reward"] = float(reward.crash_reward)
-        if cfg.demo_prefill:
-            trans = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal=terminal)
-    scale = resolve_reward_scale(cfg.reward_scale, cfg.algo, reward, terminal, hyper["gamma"],
-                                 None if trans is None else trans["rewards"])
-    if trans is not None and scale != 1.0:
-        trans = dict(trans, rewards=trans["rewards"] * scale)
-    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
-    venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
-    venv = VecMonitor(venv)
-    venv.seed(cfg.seed)
-    cls = DQN if cfg.algo == "dqn" else PPO
-    hyper = rollout_per_env(cfg.algo, hyper, cfg.n_envs)
-    model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=list(cfg.net_arch)), seed=cfg.seed, verbose=0,
-                tensorboard_log=str(out / "tb"), device="cpu", **hyper)
-    n_demo = 0
-    if trans is not None:
-        n_demo = prefill_replay_buffer(model, trans)
-    style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward)
-    callbacks = [style_cb]
-    if cfg.checkpoint_every:
-        callbacks.append(CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1), str(out / "checkpoints"), name_prefix="model"))
-    import torch  # lazy: heavy dependency, imported where used
-
-    threads = torch.get_num_threads()
-    if cfg.torch_threads:
-        torch.set_num_threads(int(cfg.torch_threads))
-    try:
-        model.learn(cfg.steps, callback=CallbackList(callbacks), progress_bar=progress, tb_log_name=cfg.algo)
-    finally:
-        torch.set_num_threads(threads)
-    if cfg.eval_every:
-        style_cb.evaluate()  # the final policy too
-    model.save(out / "model.zip")
-    venv.close()
-    write_json_atomic(out / "eval_history.json", {"history": style_cb.history})
-    if pathlib.Path(reward_file).resolve() != (out / "reward.npz").resolve():
-        shutil.copyfile(reward_file, out / "reward.npz")
-    write_json_atomic(out / AGENT_FILE, {
-        "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
-        "observation": observation_config(cfg.env_config), "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
-        "terminal": terminal, "hyperparameters": hyper,
-        "net_arch": list(cfg.net_arch),
-    } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
-         if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
-    return out
-
-
-def rollout_per_env(algo: str, hyper: dict[str, Any], n_envs: int) -> dict[str, Any]:
-    """``hyper`` as the agent is built with it on ``n_envs`` envs: PPO's ``n_steps`` is per env (at least 16)."""
-    if algo != "ppo":
-        return hyper
-    return dict(hyper, n_steps=max(hyper["n_steps"] // n_envs, 16))
-
-
-def sb3_hyperparameters(algo: str, overrides: dict | None = None) -> dict[str, Any]:
-    """The SB3 keyword arguments of ``algo``: its defaults with ``overrides`` on top.
-
-    Raises:
-        ValueError: ``overrides`` is not a dict, or names an argument the SB3 class does not take.
-    """
-
-    from stable_baselines3 import DQN, PPO  # lazy: heavy dependency, imported where used
-
-    hyper = dict(DQN_DEFAULTS if algo == "dqn" else PPO_DEFAULTS)
-    if overrides is None:
-        return hyper
-    if not isinstance(overrides, dict):
-        raise ValueError(f"hyperparameters must be a dict of SB3 {algo.upper()} arguments, got {type(overrides).__name__}")
-    cls = DQN if algo == "dqn" else PPO
-    allowed = set(inspect.signature(cls.__init__).parameters) - {"self", "policy", "env", "policy_kwargs", "seed", "verbose",
-                                                                   "tensorboard_log", "device", "_init_setup_model"}
-    bad = sorted(set(overrides) - allowed)
-    if bad:
-        raise ValueError(f"hyperparameters: {bad} are not arguments of SB3 {cls.__name__} (expected some of {sorted(allowed)})")
-    gamma = overrides.get("gamma", hyper["gamma"])
-    if not (isinstance(gamma, (int, float)) and 0 < gamma < 1):
-        raise ValueError(f"hyperparameters: gamma must be in (0, 1), got {gamma!r}")
-    return hyper | dict(overrides)
-
-
-def demo_transitions(demos, reward, env_config: dict | None, *, gamma: float, horizon: int, terminal: str) -> dict[str, np.ndarray]:
-    """The demos' transitions as the training env would have produced them, for a replay buffer.
-
-    Each episode is replayed from its reset seed (and options) in ``LearnedReward(make_highway_env(env_config),
-    reward, terminal=terminal, gamma=gamma, horizon=horizon)`` — exactly the agent's training env — stepping
-    the recorded actions, so each transition carries the learned reward (with the agent's crash valuation)
-    and SB3's done / timeout flags (a time-limit end is a timeout, bootstrapped; a crash is a true terminal).
-
-    Returns ``{"obs", "next_obs", "actions", "rewards", "dones", "timeouts"}`` arrays, one row per step.
-
-    Raises:
-        ValueError: an episode has no seed, or its replayed observations differ from the recorded ones (the
-            env config is not the demos').
-    """
-
-    env = LearnedReward(make_highway_env(env_config), reward, terminal=terminal, gamma=gamma, horizon=horizon)
-    rows: dict[str, list] = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "dones", "timeouts")}
-    try:
-        for ep in demos:
-            if ep.seed is None:
-                raise ValueError(f"demo episode {ep.id} has no reset seed: it cannot be replayed")
-            if np.shape(ep.observations)[1:] != env.observation_space.shape:
-                raise ValueError(f"demo episode {ep.id}: observations of shape {np.shape(ep.observations)[1:]}, the training "
-                                 f"env's are {env.observation_space.shape}; train with the demos' observation config "
-                                 f"(--env-config '{{\"observation\": ...}}') or record the demos again")
-            acts = np.asarray(ep.actions).astype(int).ravel()
-            run_episode(env, _checked_replay(ep, acts), seed=int(ep.seed), options=ep.options, max_steps=len(acts),
-                        on_step=lambda st: _add_transition(rows, st))
-    finally:
-        env.close()
-    return {k: np.asarray(v) for k, v in rows.items()}
-
-
-def _checked_replay(ep, acts: np.ndarray):
-    """A policy replaying ``acts`` that refuses to go on where the env's observation is not the recorded one."""
-    t = iter(range(len(acts)))
-
-    def policy(obs, env):
-        k = next(t)
-        if not np.allclose(obs, ep.observations[k], atol=1e-5):
-            raise ValueError(f"demo episode {ep.id} step {k}: the replayed observation differs from the recorded "
-                             "one; train with the demos' env config (--env-config)")
-        return int(acts[k])
-
-    return policy
-
-
-def _add_transition(rows: dict[str, list], st) -> None:
-    rows["obs"].append(st.obs)
-    rows["next_obs"].append(st.next_obs)
-    rows["actions"].append(int(st.action))
-    rows["rewards"].append(float(st.reward))
-    rows["dones"].append(bool(st.terminated or st.truncated))
-    rows["timeouts"].append(bool(st.truncated and not st.terminated))
-
-
-def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:
-    """Add ``transitions`` (:func:`demo_transitions`) to an SB3 off-policy ``model.replay_buffer`` before
-    ``learn`` (``n_envs`` rows per ``add``, as the buffer stores them; a remainder that does not fill a row is
-    dropped). Returns the number of transitions added."""
-    buf = model.replay_buffer
-    n_envs = buf.n_envs
-    n = (len(transitions["rewards"]) // n_envs) * n_envs
-    for i in range(0, n, n_envs):
-        sl = slice(i, i + n_envs)
-        infos = [{"TimeLimit.truncated": bool(x)} for x in transitions["timeouts"][sl]]
-        buf.add(transitions["obs"][sl], transitions["next_obs"][sl], transitions["actions"][sl].reshape(n_envs, 1),
-                transitions["rewards"][sl].astype(np.float32), transitions["dones"][sl].astype(np.float32), infos)
-    return n
 
 
 def save_bc_agent(policy, out: str | os.PathLike, env_config: dict | None, observation: dict | None = None) -> pathlib.Path:

@@ -28,8 +28,7 @@ import numpy as np
 from irl_gym import demos as demos_mod
 from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
-from irl_gym.highway.agents import (agent_env_config, evaluate_agent, horizon_of, load_policy, observation_of, save_bc_agent,
-                                    train_agent)
+from irl_gym.highway.agents import agent_env_config, evaluate_agent, horizon_of, load_policy, observation_of, save_bc_agent
 from irl_gym.highway.bar import key_metric_error, key_metric_rel_diff_ci95, meets_bar, seed_summary
 from irl_gym.highway.comparison import STYLE_KEYS, nearest_expert
 from irl_gym.highway.experts import STYLES
@@ -39,6 +38,7 @@ from irl_gym.highway.recording import record_style
 from irl_gym.highway.report import plot_style_metrics, plot_training_curves, plot_weights, write_gif
 from irl_gym.highway.report_md import write_report
 from irl_gym.highway.resume import check_agent_reuse, check_work
+from irl_gym.highway.training import train_agent
 from irl_gym.highway.run_config import RunConfig, agent_dir, agent_label, learn_settings, rl_reward_scale, rl_seeds_of
 from irl_gym.parallel import parallel_map
 from irl_gym.rewards import load_reward

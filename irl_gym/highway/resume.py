@@ -11,8 +11,8 @@ import json
 import pathlib
 
 from irl_gym import demos as demos_mod
-from irl_gym.highway.agents import (agent_observation, observation_of, read_agent, resolve_terminal, rollout_per_env,
-                                    sb3_hyperparameters)
+from irl_gym.highway.agents import agent_observation, observation_of, read_agent
+from irl_gym.highway.training import resolve_terminal, rollout_per_env, sb3_hyperparameters
 from irl_gym.highway.crash import CRASH_RULE, CRASH_RULE_CAPPED, resolve_reward_scale
 from irl_gym.highway.env import canonical_observation, highway_config, observation_config
 from irl_gym.highway.run_config import RunConfig, agent_dir, learn_settings, rl_reward_scale, rl_seeds_of

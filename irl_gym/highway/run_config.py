@@ -13,7 +13,7 @@ import dataclasses
 import pathlib
 from dataclasses import dataclass, field
 
-from irl_gym.highway.agents import TrainConfig
+from irl_gym.highway.training import TrainConfig
 from irl_gym.highway.experts import STYLES
 from irl_gym.trajectory.learn import LearnConfig
 
