@@ -84,6 +84,7 @@ plugins:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - How the code is laid out: architecture.md
   - Algorithms:
       - algorithms/index.md
       - MaxEnt and MCE IRL (tabular): algorithms/maxent-tabular.md
