@@ -24,7 +24,7 @@ GENERIC = (
     "irl_gym", "wrappers", "wrappers.learned_reward", "wrappers.record", "irl_gym.demos", "irl_gym.rewards",
     "irl_gym.features", "irl_gym.tabular", "irl_gym.trajectory.learn", "irl_gym.trajectory.rollout", "irl_gym.cioc",
     "irl_gym.bc", "irl_gym.adaptation", "irl_gym.transfer", "irl_gym.parallel", "irl_gym.episodes", "irl_gym.atomic",
-    "irl_gym.plugins", "irl_gym.envs",
+    "irl_gym.plugins", "irl_gym.envs", "irl_gym.envspec", "irl_gym.policies", "irl_gym.agents", "irl_gym.sb3", "irl_gym.gym_domain",
 )
 """Modules that must import with highway-env missing (and, but for ``wrappers.sb3``, without SB3)."""
 

@@ -98,6 +98,11 @@ class ObservationActionFeatures:
         observation_space: a Box or Discrete space (Discrete observations are one-hot encoded).
         action_space: a Box or Discrete space (Discrete actions are one-hot encoded).
         use_next_obs: featurise s' (default) rather than s.
+        squares: also the square of each Box observation entry (``obs[i]^2``), so that a linear reward can
+            prefer an entry near 0 (a pole upright, a pendulum at the top) whatever its sign.
+        absorbing_indicator: add an ``absorbing`` feature, 0 on every step and 1 in the absorbing state after a
+            terminal step (:meth:`absorbing`), so that a linear reward can value ending an episode (failing
+            CartPole, reaching MountainCar's goal) on its own, apart from where it ended.
 
     The spaces may also be given as minari-serialised JSON strings (that is how ``config()`` stores them).
 
@@ -111,7 +116,8 @@ class ObservationActionFeatures:
 
     kind = "observation_action"
 
-    def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True):
+    def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True,
+                 squares: bool = False, absorbing_indicator: bool = False):
         from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         if isinstance(observation_space, str):
@@ -121,8 +127,15 @@ class ObservationActionFeatures:
         self.observation_space = observation_space
         self.action_space = action_space
         self.use_next_obs = bool(use_next_obs)
+        self.squares = bool(squares) and isinstance(observation_space, gym.spaces.Box)
+        self.absorbing_indicator = bool(absorbing_indicator)
         n_obs, n_act = _space_size(observation_space), _space_size(action_space)
         self.names = tuple(f"obs[{i}]" for i in range(n_obs)) + tuple(f"action[{i}]" for i in range(n_act))
+        if self.squares:
+            self.names += tuple(f"obs[{i}]^2" for i in range(n_obs))
+        if self.absorbing_indicator:
+            self.names += ("absorbing",)
+        self._n_obs, self._n_act = n_obs, n_act
 
     @property
     def dim(self) -> int:
@@ -136,7 +149,7 @@ class ObservationActionFeatures:
             "observation_space": serialize_space(self.observation_space),
             "action_space": serialize_space(self.action_space),
             "use_next_obs": self.use_next_obs,
-        }
+        } | ({"squares": True} if self.squares else {}) | ({"absorbing_indicator": True} if self.absorbing_indicator else {})
 
     def reset(self, env: gym.Env | None, obs: Any) -> None:
         return None
@@ -151,7 +164,22 @@ class ObservationActionFeatures:
 
     def __call__(self, obs: Any, action: Any, next_obs: Any, env: gym.Env | None = None) -> np.ndarray:
         o = next_obs if self.use_next_obs else obs
-        return np.concatenate([self._encode(self.observation_space, o), self._encode(self.action_space, action)])
+        x = self._encode(self.observation_space, o)
+        parts = [x, self._encode(self.action_space, action)]
+        if self.squares:
+            parts.append(x * x)
+        if self.absorbing_indicator:
+            parts.append(np.zeros(1))
+        return np.concatenate(parts)
+
+    def absorbing(self, phi: np.ndarray) -> np.ndarray:
+        """The absorbing state after a terminal step with features ``phi``. With ``absorbing_indicator``: the final
+        observation stays, no action is taken (its entries 0) and the indicator is 1; without it, ``phi`` repeats."""
+        out = np.array(phi, dtype=np.float64, copy=True)
+        if self.absorbing_indicator:
+            out[self._n_obs : self._n_obs + self._n_act] = 0.0
+            out[-1] = 1.0
+        return out
 
     def batch(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
         """Vectorised form: ``(N, ...)`` arrays in, ``(N, dim)`` out (used by vector reward wrappers)."""
@@ -163,4 +191,8 @@ class ObservationActionFeatures:
                 parts.append(np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)])
             else:
                 parts.append(x.reshape(len(x), -1).astype(np.float64))
+        if self.squares:
+            parts.append(parts[0] * parts[0])
+        if self.absorbing_indicator:
+            parts.append(np.zeros((len(parts[0]), 1)))
         return np.concatenate(parts, axis=1)

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from irl_gym.episodes import run_episode
+from irl_gym.trajectory.learn import env_config_of
 from irl_gym.highway.env import ACTIONS, ENV_ID, make_highway_env
 from irl_gym.highway.scene import ego_signature
 from irl_gym.highway.experts import LANE_CHOICES, STYLES, StyleExpert, StyleParams, style_params, vary_params
@@ -95,7 +96,13 @@ class HighwayDomain:
     def make_env(self, env_config: dict | None) -> Any:
         return make_highway_env(env_config)
 
-    def signature(self, env: Any) -> tuple[int, int]:
+    default_crash = "infeasible"
+    has_planner = True
+
+    def env_config_of(self, demos) -> dict | None:
+        return env_config_of(demos)
+
+    def signature(self, env: Any, action: Any = None) -> tuple[int, int]:
         return ego_signature(env)
 
     def proposals(self, demo_actions: np.ndarray, k: int, rng: np.random.Generator) -> list[dict]:

@@ -4,8 +4,9 @@
 demo's start state. Everything that depends on the env family comes through a :class:`TrajectoryDomain`:
 
 - ``make_env(env_config)``: a fresh env (deterministic given ``reset(seed, options)`` and the actions);
-- ``signature(env)``: a small tuple of ints describing the state after a step (highway: the ego's lane and
-  target-speed index). It is MMP's loss (:func:`irl_gym.trajectory.mmp.margin_loss`: the fraction of steps whose
+- ``env_config_of(demos)``: the env config a dataset was recorded in;
+- ``signature(env, action)``: a small tuple of ints describing a step (highway: the ego's lane and
+  target-speed index after it; the generic domain: the action). It is MMP's loss (:func:`irl_gym.trajectory.mmp.margin_loss`: the fraction of steps whose
   signature differs from the demo's) and how a replayed drive is checked against the drive itself;
 - ``proposals(demo_actions, k, rng)``: ``k`` controller specs (plain data) to roll out from a demo's start;
 - ``controller(spec)``: the domain's own controller kinds (``None`` for the generic ones: ``actions``,
@@ -16,7 +17,13 @@ demo's start state. Everything that depends on the env family comes through a :c
 
 A domain is named by ``"module:attribute"`` (:attr:`TrajectoryDomain.name`), so that jobs stay plain data that
 pickle into worker processes and hash into cache keys. Packages declare their domains as ``irl_gym.domains``
-entry points (:func:`domain_for_env` finds the one for a dataset's env id).
+entry points (:func:`domain_for_env` finds the one for a dataset's env id; a domain whose ``env_ids`` is
+``("*",)`` takes any env no other domain claims).
+
+Optional members: ``has_planner`` (default true; a domain without a planner runs ``policy_round`` instead of
+``plan`` each constraint-generation round), ``policy_round(...)``, ``demo_policies(...)`` (proposal policies
+learned from the demos), ``check_replay(demos, env_config)`` (refuse an env that does not replay exactly),
+``default_crash`` (the ``LearnConfig.crash`` it needs when none is given) and ``default_action``.
 """
 
 from __future__ import annotations
@@ -43,7 +50,9 @@ class TrajectoryDomain(Protocol):
 
     def make_env(self, env_config: dict | None) -> Any: ...
 
-    def signature(self, env: Any) -> tuple[int, ...]: ...
+    def env_config_of(self, demos: Any) -> dict | None: ...
+
+    def signature(self, env: Any, action: Any) -> tuple[int, ...]: ...
 
     def proposals(self, demo_actions: np.ndarray, k: int, rng: np.random.Generator) -> list[dict]: ...
 
@@ -77,10 +86,14 @@ def domain_for_env(env_id: str | None) -> TrajectoryDomain:
     Raises:
         ValueError: no installed domain handles ``env_id``.
     """
-    known = []
+    known, fallback = [], None
     for ep in entry_points(group=DOMAIN_ENTRY_POINTS):
         dom = resolve_domain(ep.value)
         known += list(dom.env_ids)
         if env_id in dom.env_ids:
             return dom
+        if "*" in dom.env_ids:
+            fallback = dom
+    if fallback is not None and env_id is not None:
+        return fallback
     raise ValueError(f"no trajectory-learner domain for env {env_id!r}; installed domains handle {sorted(known)}")

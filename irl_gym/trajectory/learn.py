@@ -27,6 +27,8 @@ ready for :class:`wrappers.LearnedReward`; with crashes infeasible it carries a 
 from __future__ import annotations
 
 import json
+import pathlib
+import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -74,7 +76,9 @@ class LearnConfig:
             :func:`irl_gym.highway.agents.load_policy` loads) that drive from each demo's start state, deterministically,
             in the learner's traffic with the observation they were trained on; each drive joins the demo's
             candidates (replayed from its actions, like every candidate). ``()`` (default): none.
-        crash: how a crash (terminal step) counts. ``"infeasible"`` (default): the demonstrators never crash,
+        crash: how a crash (terminal step) counts; ``None`` (default): the domain's ``default_crash`` (highway:
+            ``"infeasible"``; any other Gymnasium env: ``"absorbing"``, since ending an episode can be its goal).
+            ``"infeasible"``: the demonstrators never crash,
             so crashing trajectories are outside the support — crashed candidates leave the MaxEnt
             normaliser and the MMP constraint set (of every demo that did not crash itself: a crashed demo
             keeps them, as the assumption does not hold for it), and the planner returns a crashed plan only when no
@@ -83,6 +87,10 @@ class LearnConfig:
             avoid crashes from the demos alone.
         domain: the :class:`~irl_gym.trajectory.domain.TrajectoryDomain` as ``"module:attribute"``; ``None``
             (default): the installed domain for the dataset's env id (:func:`~irl_gym.trajectory.domain.domain_for_env`).
+        bc_proposals: for a domain with ``demo_policies`` (the generic one): behaviour-cloning proposal policies
+            (with ε-random actions) added to every demo's candidates; 0: none.
+        policy_steps / policy_algo: for a domain without a planner, the SB3 steps and algorithm of each
+            constraint-generation round's agent, trained on the current reward (policy in the loop).
     """
 
     algo: str = "maxent"
@@ -104,15 +112,18 @@ class LearnConfig:
     hidden: tuple[int, ...] = (32, 32)
     plan_demos: int | None = None
     features: dict | None = None
-    crash: str = "infeasible"
+    crash: str | None = None
     policy_candidates: tuple[str, ...] = ()
     domain: str | None = None
+    bc_proposals: int = 4
+    policy_steps: int = 20_000
+    policy_algo: str = "ppo"
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
             raise ValueError(f"policy_candidates must be a sequence of agent directories (str), got {self.policy_candidates!r}")
         self.policy_candidates = tuple(self.policy_candidates)
-        if self.crash not in CRASH_MODES:
+        if self.crash is not None and self.crash not in CRASH_MODES:
             raise ValueError(f"crash must be one of {CRASH_MODES}, got {self.crash!r}")
         if self.features is not None and not (isinstance(self.features, dict) and "kind" in self.features):
             raise ValueError(f"features must be a feature-map config dict with a 'kind' key, got {self.features!r}")
@@ -126,6 +137,8 @@ class LearnConfig:
             raise ValueError(f"candidates must be ≥ 1, got {self.candidates}")
         if self.reserve < 0:
             raise ValueError(f"reserve must be ≥ 0, got {self.reserve}")
+        if self.bc_proposals < 0 or self.policy_steps < 1:
+            raise ValueError(f"bc_proposals ≥ 0 and policy_steps ≥ 1 required, got {self.bc_proposals}, {self.policy_steps}")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -173,6 +186,19 @@ def env_id_of(demos: Demonstrations) -> str | None:
         return json.loads(spec).get("id")
     except (TypeError, json.JSONDecodeError, AttributeError):
         return None
+
+
+def action_list(actions: np.ndarray) -> list:
+    """A demo's actions as JSON-able data (ints for Discrete, lists of floats for Box)."""
+    a = np.asarray(actions)
+    return a.astype(int).tolist() if np.issubdtype(a.dtype, np.integer) else a.astype(float).tolist()
+
+
+def _workdir(cfg: LearnConfig) -> pathlib.Path:
+    """Where proposal policies learned during ``learn`` are written: under the cache, else a temporary folder."""
+    if cfg.cache_dir is not None:
+        return pathlib.Path(cfg.cache_dir) / "policies"
+    return pathlib.Path(tempfile.mkdtemp(prefix="irl-gym-policies-"))
 
 
 def _dedupe(trajs: list[Trajectory]) -> list[Trajectory]:
@@ -242,7 +268,7 @@ def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Traject
 
 
 def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, replays: list[Trajectory], rnd: int,
-               env_cfg: dict | None, fmap: dict, H: int, w, neural: NeuralReward | None) -> tuple[list[int], list[dict]]:
+               env_cfg: dict | None, fmap: dict, H: int, w, neural: NeuralReward | None, crash: str) -> tuple[list[int], list[dict]]:
     """Round ``rnd``'s demos to plan from (a rotating subset of ``plan_demos``) and their plan jobs."""
     n_plan = len(demos) if cfg.plan_demos is None else min(cfg.plan_demos, len(demos))
     subset = [(rnd * n_plan + j) % len(demos) for j in range(n_plan)]  # rotate through the demos
@@ -251,7 +277,7 @@ def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, r
         ep, r = demos[i], replays[i]
         pj = {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap,
               "horizon": H, "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {}) \
-            | ({"crash": "infeasible"} if cfg.crash == "infeasible" else {})
+            | ({"crash": "infeasible"} if crash == "infeasible" else {})
         pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
         if cfg.algo == "mmp":
             pj |= {"demo_signature": r.signature.tolist(), "margin_scale": cfg.margin_scale}
@@ -276,7 +302,9 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     cfg = config or LearnConfig()
     fmap, names = _check_inputs(demos, cfg)
     dom = resolve_domain(cfg.domain) if cfg.domain is not None else domain_for_env(env_id_of(demos))
-    env_cfg = env_config if env_config is not None else env_config_of(demos)
+    env_cfg = env_config if env_config is not None else dom.env_config_of(demos)
+    crash = cfg.crash or getattr(dom, "default_crash", "infeasible")
+    workdir = _workdir(cfg)
     H = max(len(ep) for ep in demos)
     rng = np.random.default_rng(cfg.seed)
     timings: dict[str, float] = {}
@@ -287,7 +315,9 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
 
     # 1. replay the demos
     t0 = time.perf_counter()
-    replays = parallel_map(cached_rollout, [job(ep, {"kind": "actions", "actions": ep.actions.astype(int).tolist()}) for ep in demos],
+    if hasattr(dom, "check_replay"):
+        dom.check_replay(demos, env_cfg)
+    replays = parallel_map(cached_rollout, [job(ep, {"kind": "actions", "actions": action_list(ep.actions)}) for ep in demos],
                            workers=cfg.workers, progress=progress, desc="replay demos", unit="demo")
     same_map = fmap == demos.feature_map_config and demos[0].features is not None
     diff = max(float(np.max(np.abs(r.features[: len(ep)] - ep.features))) for r, ep in zip(replays, demos)) if same_map else 0.0
@@ -296,6 +326,9 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
                       "was the env config the same?", stacklevel=2)
     # 2. proposal candidates (and the policy candidates' drives)
     specs = [dom.proposals(ep.actions, cfg.candidates, np.random.default_rng(rng.integers(2**31))) for ep in demos]
+    if cfg.bc_proposals and hasattr(dom, "demo_policies"):  # after the library's draws, like the policy candidates
+        extra = dom.demo_policies(demos, env_cfg, seed=cfg.seed, workdir=workdir, per_demo=cfg.bc_proposals)
+        specs = [ss + [dict(e) for e in extra] for ss in specs]
     n_lib = [len(ss) for ss in specs]
     signatures = _policy_drives(dom, cfg, demos, specs, env_cfg, H)
     trajs = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], workers=cfg.workers,
@@ -317,7 +350,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     for rnd in range(cfg.rounds + 1):
         cands = [_dedupe([c for c in cs if not np.array_equal(c.actions, r.actions)]) for cs, r in zip(cands, replays)]
         # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
-        support = [[c for c in cs if not c.terminated] if cfg.crash == "infeasible" and not r.terminated else cs
+        support = [[c for c in cs if not c.terminated] if crash == "infeasible" and not r.terminated else cs
                    for cs, r in zip(cands, replays)]
         fit = _fit(cfg, replays, support, names, w, neural, H)
         w = fit.cost_weights
@@ -326,11 +359,22 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         if rnd == cfg.rounds:
             break
         tp = time.perf_counter()
-        planned, plan_jobs = _plan_jobs(dom, cfg, demos, replays, rnd, env_cfg, fmap, H, w, neural)
-        plans = parallel_map(cached_plan, [(pj, cfg.cache_dir) for pj in plan_jobs], workers=cfg.workers,
-                             progress=progress, desc=f"plans round {rnd + 1}", unit="plan")
-        for i, p in zip(planned, plans):
-            cands[i].append(p)
+        if getattr(dom, "has_planner", True):
+            planned, plan_jobs = _plan_jobs(dom, cfg, demos, replays, rnd, env_cfg, fmap, H, w, neural, crash)
+            plans = parallel_map(cached_plan, [(pj, cfg.cache_dir) for pj in plan_jobs], workers=cfg.workers,
+                                 progress=progress, desc=f"plans round {rnd + 1}", unit="plan")
+            for i, p in zip(planned, plans):
+                cands[i].append(p)
+        else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
+            current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
+            round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
+                                           steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress)
+            flat = [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss]
+            drives = parallel_map(cached_rollout, flat, workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
+            k = 0
+            for i, ss in enumerate(round_specs):
+                cands[i].extend(drives[k : k + len(ss)])
+                k += len(ss)
         timings["plans_s"] += time.perf_counter() - tp
     timings["fit_s"] = time.perf_counter() - t1 - timings["plans_s"]
     report.cost_weights = [] if w is None else [float(x) for x in w]
@@ -339,7 +383,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     report.replay_max_abs_diff = diff
     reward = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
     report.policy_candidates = _policy_margins(cfg, reward, replays, policy_trajs)
-    if cfg.crash == "infeasible":
+    if crash == "infeasible":
         reward.crash_reward = crash_reward_of(reward, replays + [c for cs in support for c in cs])
     return reward, report
 

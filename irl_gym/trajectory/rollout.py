@@ -29,6 +29,7 @@ import pathlib
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from irl_gym.atomic import save_npz_atomic
@@ -45,7 +46,7 @@ class Trajectory:
     """One rolled-out trajectory.
 
     Attributes:
-        actions: ``(T,) int64`` actions taken (``T ≤ H``).
+        actions: ``(T,) int64`` actions taken (``T ≤ H``; ``(T, m) float64`` for Box actions).
         features: ``(H, d) float64`` per-step features, padded to the horizon ``H`` (see module docstring).
         signature: ``(H, k) int64`` the domain's state signature after each step (padded likewise; highway:
             ego lane index and target-speed index).
@@ -74,7 +75,9 @@ class Trajectory:
                    terminated: bool) -> "Trajectory":
         """A trajectory from per-step lists, padded to ``horizon`` (absorbing features after a terminal step)."""
         sig = np.asarray(signatures, dtype=np.int64).reshape(len(signatures), -1)
-        return cls(np.asarray(actions, np.int64), pad_features(feats, horizon, feature_map, terminated),
+        acts = np.asarray(actions)
+        acts = acts.astype(np.int64) if np.issubdtype(acts.dtype, np.integer) else acts.astype(np.float64)
+        return cls(acts, pad_features(feats, horizon, feature_map, terminated),
                    pad(sig, horizon).astype(np.int64), bool(terminated))
 
 
@@ -110,31 +113,54 @@ def get_env(domain: TrajectoryDomain | str, env_config: dict | None):
 
 
 def make_controller(spec: dict, domain: TrajectoryDomain | str):
-    """A callable ``(t, obs, env) -> action`` for a controller spec (see module docstring)."""
+    """A callable ``(t, obs, env) -> action`` for a controller spec (see module docstring). Discrete and Box
+    action spaces: a Box perturbation adds Gaussian noise of ``p`` × half the action range, clipped."""
     dom = resolve_domain(domain)
     own = dom.controller(spec)
     if own is not None:
         return own
     kind = spec.get("kind")
-    idle = getattr(dom, "default_action", 0)
+    idle = getattr(dom, "default_action", None)
     if kind == "actions":
         acts = list(spec["actions"])
-        return lambda t, obs, env: int(acts[t]) if t < len(acts) else idle
+        return lambda t, obs, env: _action(acts, t, env.action_space, idle)
     if kind == "perturbed":
         acts = list(spec["actions"])
         rng = np.random.default_rng(spec["seed"])
         p = float(spec["p"])
 
         def perturbed(t, obs, env):
-            a = int(acts[t]) if t < len(acts) else idle
-            draw, rand = rng.random(), int(rng.integers(env.action_space.n))
-            return rand if draw < p else a
+            space = env.action_space
+            a = _action(acts, t, space, idle)
+            if isinstance(space, gym.spaces.Discrete):
+                draw, rand = rng.random(), int(rng.integers(space.n))
+                return rand if draw < p else a
+            noisy = a + rng.normal(0.0, p * (space.high - space.low) / 2)
+            return np.clip(noisy, space.low, space.high).astype(space.dtype)
 
         return perturbed
     if kind == "random":
         rng = np.random.default_rng(spec["seed"])
-        return lambda t, obs, env: int(rng.integers(env.action_space.n))
+
+        def random(t, obs, env):
+            space = env.action_space
+            if isinstance(space, gym.spaces.Discrete):
+                return int(rng.integers(space.n))
+            return rng.uniform(space.low, space.high).astype(space.dtype)
+
+        return random
     raise ValueError(f"unknown controller kind {kind!r}; expected actions, perturbed, random or one of the domain's")
+
+
+def _action(acts: list, t: int, space, idle):
+    """Step ``t``'s action of a recorded list; past its end ``idle`` (default: 0, or the middle of a Box)."""
+    if isinstance(space, gym.spaces.Discrete):
+        if t < len(acts):
+            return int(acts[t])
+        return idle if idle is not None else int(space.start)
+    if t < len(acts):
+        return np.asarray(acts[t], dtype=space.dtype)
+    return ((space.low + space.high) / 2).astype(space.dtype)
 
 
 class _Timed:
@@ -144,9 +170,9 @@ class _Timed:
         self.controller, self.t = controller, 0
 
     def __call__(self, obs, env):
-        a = int(self.controller(self.t, obs, env))
+        a = self.controller(self.t, obs, env)
         self.t += 1
-        return a
+        return int(a) if isinstance(env.action_space, gym.spaces.Discrete) else np.asarray(a)
 
 
 def rollout(job: dict) -> Trajectory:
@@ -161,7 +187,7 @@ def rollout(job: dict) -> Trajectory:
     def on_step(s):
         actions.append(s.action)
         feats.append(phi(s.obs, s.action, s.next_obs, u))
-        sigs.append(dom.signature(u))
+        sigs.append(dom.signature(u, s.action))
 
     end = run_episode(env, _Timed(make_controller(job["controller"], dom)), seed=job["seed"], options=job.get("options"),
                       max_steps=horizon, on_reset=lambda obs, info: phi.reset(u, obs), on_step=on_step)
