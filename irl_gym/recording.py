@@ -137,7 +137,8 @@ def make_recorded_env(source: Any, *, render_mode: str | None = None) -> gym.Env
     text = metadata.get("env_spec")
     if not text:
         raise ValueError(f"dataset {source!r} records no env spec: make the env yourself")
-    return gym.make(EnvSpec.from_json(text), render_mode=render_mode)
+    extra = {} if render_mode is None else {"render_mode": render_mode}
+    return gym.make(EnvSpec.from_json(text), **extra)
 
 
 def _check_existing(out: pathlib.Path, spec: EnvSpec | None) -> None:
