@@ -252,11 +252,14 @@ class KeyboardPolicy:
 
         Raises:
             ManualStop: Esc (a stop key) was pressed or the window was closed.
+            ValueError: no ``env``, or a key map whose actions are not in the env's action space.
         """
         if env is None:
             raise ValueError("KeyboardPolicy needs the env: call it as policy(obs, env) (run_episode does)")
         self._resolve(env)
         pg = self._pygame
+        if not pg.display.get_init():  # the env shut pygame's display down (highway-env does on a closed window)
+            raise ManualStop("the window was closed")
         if pg.display.get_surface() is None:  # the env renders into no window: open one for the keyboard
             pg.display.set_mode(WINDOW_SIZE)
             pg.display.set_caption("irl-gym: keyboard control (Esc stops)")

@@ -265,6 +265,8 @@ def record_demos(
         kwargs["render_mode"] = render_mode
     elif manual:
         kwargs.setdefault("render_mode", "human")
+    if manual and isinstance(policy, (str, os.PathLike)) and policy != MANUAL:
+        raise ValueError(f"manual=True records a person at the keyboard: policy must be {MANUAL!r} (or None), got {policy!r}")
     if not manual and (key_map is not None or step_timeout_s is not None):
         raise ValueError("key_map and step_timeout_s are for manual recording (manual=True or policy 'manual')")
 

@@ -197,6 +197,23 @@ def test_escape_or_closing_the_window_stops_and_keeps_the_steps(tmp_path, event)
     person.policy.close()
 
 
+def test_a_display_shut_down_by_the_env_stops():
+    """highway-env's viewer quits pygame when its window is closed during a step: the next decision stops."""
+    env = _stepped_cartpole()
+    policy = KeyboardPolicy(step_timeout_s=0.0)
+    assert policy(None, env) == 0
+    pygame.display.quit()
+    with pytest.raises(ManualStop, match="closed"):
+        policy(None, env)
+    policy.close()  # nothing to let through: no error
+
+
+def test_manual_with_another_policy_spec_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="policy must be 'manual' \\(or None\\), got 'random'"):
+        record_demos("CartPole-v1", "random", episodes=1, seed=0, out=tmp_path / "d", manual=True, render_mode=None)
+    assert not (tmp_path / "d").exists()
+
+
 def _stepped_cartpole():
     env = gym.make("CartPole-v1")
     env.reset(seed=0)
