@@ -13,10 +13,13 @@ Example:
 
 from __future__ import annotations
 
+import importlib
 import json
+from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
+from gymnasium.envs.registration import EnvSpec
 
 
 def env_config(env_id: str, kwargs: dict | None = None) -> dict[str, Any]:
@@ -58,7 +61,7 @@ def env_config_of(demos: Any) -> dict[str, Any] | None:
 
 
 def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> gym.Env:
-    """Make the env of an env config (registering its entry point first when the id is unknown here).
+    """Make the env of an env config (:func:`make_env_id` of its id with its kwargs and step limit).
 
     Raises:
         ValueError: not an env config, or gymnasium cannot make it (its message included).
@@ -68,14 +71,69 @@ def make_env(config: dict[str, Any], *, render_mode: str | None = None) -> gym.E
     env_id, kwargs = config["id"], dict(config.get("kwargs") or {})
     if render_mode is not None:
         kwargs["render_mode"] = render_mode
+    if config.get("max_episode_steps") is not None:
+        kwargs.setdefault("max_episode_steps", int(config["max_episode_steps"]))
     if ":" not in env_id and env_id not in gym.registry and config.get("entry_point"):
-        gym.register(id=env_id, entry_point=config["entry_point"], max_episode_steps=config.get("max_episode_steps"))
+        gym.register(id=env_id, entry_point=config["entry_point"])
+    return make_env_id(env_id, kwargs)
+
+
+ENV_FORMS = "a registered Gymnasium id (e.g. 'CartPole-v1'), 'module:env-id' or 'module:EnvClass'"
+"""The env id forms :func:`make_env` accepts, as named in its error messages."""
+
+
+def make_env_id(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+    """``gymnasium.make(env_id, **env_kwargs)``, also for a ``module:EnvClass`` (or ``module:factory``) entry point.
+
+    Args:
+        env_id: a registered id (``"CartPole-v1"``), ``"module:env-id"`` (the module registers the id when
+            imported, e.g. ``"highway_env:highway-fast-v0"``) or ``"module:EnvClass"`` (made through an
+            :class:`~gymnasium.envs.registration.EnvSpec` whose id and entry point are ``env_id``).
+        env_kwargs: keyword arguments of ``gymnasium.make`` (the env's own, ``render_mode``,
+            ``max_episode_steps``, ...).
+
+    Raises:
+        ValueError: an unknown id or module (gymnasium's message included), or kwargs the env refuses.
+
+    Example:
+        >>> make_env_id("gymnasium.envs.classic_control.cartpole:CartPoleEnv").spec.id
+        'gymnasium.envs.classic_control.cartpole:CartPoleEnv'
+    """
+    if not isinstance(env_id, str) or not env_id:
+        raise ValueError(f"env id must be a non-empty string, {ENV_FORMS}; got {env_id!r}")
+    kwargs = dict(env_kwargs or {})
     try:
         return gym.make(env_id, **kwargs)
-    except gym.error.Error as e:
-        raise ValueError(f"env {env_id!r} cannot be made: {e}") from None
-    except (ModuleNotFoundError, AttributeError) as e:
-        raise ValueError(f"env {env_id!r} cannot be made ({type(e).__name__}: {e})") from None
+    except gym.error.Error as e:  # NameNotFound, VersionNotFound, ... (gymnasium's own errors)
+        entry = _entry_point(env_id)
+        if entry is None:
+            raise ValueError(f"env id {env_id!r}: {e}. Expected {ENV_FORMS}") from None
+        first = e
+    except ModuleNotFoundError as e:
+        raise ValueError(f"env id {env_id!r}: {e}. Expected {ENV_FORMS}") from None
+    except TypeError as e:
+        raise ValueError(f"env id {env_id!r} refused env_kwargs {kwargs!r}: {e}") from None
+    try:
+        return gym.make(EnvSpec(id=entry, entry_point=entry), **kwargs)
+    except TypeError as e:
+        raise ValueError(f"env id {env_id!r} refused env_kwargs {kwargs!r}: {e}") from None
+    except Exception as e:
+        raise ValueError(f"env id {env_id!r}: {first}; as an entry point: {type(e).__name__}: {e}") from None
+
+
+def _entry_point(env_id: str) -> str | None:
+    """``env_id`` when it names a callable ``module:attribute`` (an env class or factory), else ``None``."""
+    if ":" not in env_id:
+        return None
+    module_name, _, attr = env_id.rpartition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError:
+        return None
+    obj = module
+    for part in attr.split("."):
+        obj = getattr(obj, part, None)
+    return env_id if callable(obj) else None
 
 
 def horizon_of(env: gym.Env, default: int | None = None) -> int:

@@ -1,6 +1,6 @@
 """Record demonstrations of any Gymnasium env into a Minari dataset: a policy spec, or a person at the keyboard.
 
-:func:`record_demos` makes the env (:func:`make_env`: a registered id, ``module:env-id`` or
+:func:`record_demos` makes the env (:func:`irl_gym.envspec.make_env_id`: a registered id, ``module:env-id`` or
 ``module:EnvClass``), wraps it in :class:`wrappers.RecordDemonstrations` and runs episode ``i`` with reset
 seed ``seed + i`` through :func:`irl_gym.episodes.run_episode`. The dataset's metadata keeps the env spec
 (id, kwargs, step limit; the render mode left out), so :func:`make_recorded_env` rebuilds the env from the
@@ -21,7 +21,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import json
 import os
 import pathlib
@@ -33,6 +32,8 @@ from gymnasium.envs.registration import EnvSpec
 from tqdm import tqdm
 
 from irl_gym.demos import DemonstrationError, resolve_data_path
+from irl_gym.envspec import env_config_from_spec, make_env_id
+from irl_gym.envspec import make_env as make_env_from_config
 from irl_gym.episodes import run_episode
 from irl_gym.features import FeatureMap, ObservationActionFeatures, make_feature_map
 from irl_gym.manual import KeyboardPolicy, ManualStop, check_agent_controls
@@ -41,64 +42,6 @@ from wrappers import RecordDemonstrations
 
 MANUAL = "manual"
 """The policy spec of a person at the keyboard (:class:`irl_gym.manual.KeyboardPolicy`)."""
-
-ENV_FORMS = "a registered Gymnasium id (e.g. 'CartPole-v1'), 'module:env-id' or 'module:EnvClass'"
-"""The env id forms :func:`make_env` accepts, as named in its error messages."""
-
-
-def make_env(env_id: str, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
-    """``gymnasium.make(env_id, **env_kwargs)``, also for a ``module:EnvClass`` (or ``module:factory``) entry point.
-
-    Args:
-        env_id: a registered id (``"CartPole-v1"``), ``"module:env-id"`` (the module registers the id when
-            imported, e.g. ``"highway_env:highway-fast-v0"``) or ``"module:EnvClass"`` (made through an
-            :class:`~gymnasium.envs.registration.EnvSpec` whose id and entry point are ``env_id``).
-        env_kwargs: keyword arguments of ``gymnasium.make`` (the env's own, ``render_mode``,
-            ``max_episode_steps``, ...).
-
-    Raises:
-        ValueError: an unknown id or module (gymnasium's message included), or kwargs the env refuses.
-
-    Example:
-        >>> make_env("gymnasium.envs.classic_control.cartpole:CartPoleEnv").spec.id
-        'gymnasium.envs.classic_control.cartpole:CartPoleEnv'
-    """
-    if not isinstance(env_id, str) or not env_id:
-        raise ValueError(f"env id must be a non-empty string, {ENV_FORMS}; got {env_id!r}")
-    kwargs = dict(env_kwargs or {})
-    try:
-        return gym.make(env_id, **kwargs)
-    except gym.error.Error as e:  # NameNotFound, VersionNotFound, ... (gymnasium's own errors)
-        entry = _entry_point(env_id)
-        if entry is None:
-            raise ValueError(f"env id {env_id!r}: {e}. Expected {ENV_FORMS}") from None
-        first = e
-    except ModuleNotFoundError as e:
-        raise ValueError(f"env id {env_id!r}: {e}. Expected {ENV_FORMS}") from None
-    except TypeError as e:
-        raise ValueError(f"env id {env_id!r} refused env_kwargs {kwargs!r}: {e}") from None
-    try:
-        return gym.make(EnvSpec(id=entry, entry_point=entry), **kwargs)
-    except TypeError as e:
-        raise ValueError(f"env id {env_id!r} refused env_kwargs {kwargs!r}: {e}") from None
-    except Exception as e:
-        raise ValueError(f"env id {env_id!r}: {first}; as an entry point: {type(e).__name__}: {e}") from None
-
-
-def _entry_point(env_id: str) -> str | None:
-    """``env_id`` when it names a callable ``module:attribute`` (an env class or factory), else ``None``."""
-    if ":" not in env_id:
-        return None
-    module_name, _, attr = env_id.rpartition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError:
-        return None
-    obj = module
-    for part in attr.split("."):
-        obj = getattr(obj, part, None)
-    return env_id if callable(obj) else None
-
 
 def rebuild_spec(env: gym.Env) -> EnvSpec | None:
     """The env's spec as a learner rebuilds the env from it: ``env.spec`` without ``render_mode``."""
@@ -134,11 +77,10 @@ def make_recorded_env(source: Any, *, render_mode: str | None = None) -> gym.Env
     if metadata is None:
         path = resolve_data_path(source) / "metadata.json"
         metadata = json.loads(path.read_text())
-    text = metadata.get("env_spec")
-    if not text:
+    config = env_config_from_spec(metadata.get("env_spec"))
+    if config is None:
         raise ValueError(f"dataset {source!r} records no env spec: make the env yourself")
-    extra = {} if render_mode is None else {"render_mode": render_mode}
-    return gym.make(EnvSpec.from_json(text), **extra)
+    return make_env_from_config(config, render_mode=render_mode)
 
 
 def _check_existing(out: pathlib.Path, spec: EnvSpec | None) -> None:
@@ -210,7 +152,7 @@ def record_demos(
     """Record ``episodes`` episodes of ``policy`` in ``env_id`` into the Minari dataset at ``out``.
 
     Args:
-        env_id: see :func:`make_env`.
+        env_id: see :func:`irl_gym.envspec.make_env_id`.
         policy: a policy spec (:func:`irl_gym.policies.load_policy_spec`: ``random``, ``model.zip``,
             ``module:function``, ``file.py:function``), ``"manual"`` (a person at the keyboard,
             :class:`irl_gym.manual.KeyboardPolicy`), or a policy object as :func:`run_episode` takes it
@@ -270,7 +212,7 @@ def record_demos(
     if not manual and (key_map is not None or step_timeout_s is not None):
         raise ValueError("key_map and step_timeout_s are for manual recording (manual=True or policy 'manual')")
 
-    env = make_env(env_id, kwargs)
+    env = make_env_id(env_id, kwargs)
     rec = None
     agent: Any = None
     try:
@@ -306,3 +248,7 @@ def record_demos(
         if isinstance(agent, KeyboardPolicy) and agent is not policy:  # made here: let key events through again
             agent.close()
     return out
+
+
+make_env = make_env_id
+"""The env of an id and kwargs (:func:`irl_gym.envspec.make_env_id`)."""
