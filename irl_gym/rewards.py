@@ -55,6 +55,8 @@ class RewardModel:
             infeasible (``irl_gym.trajectory.learn`` with ``crash="infeasible"`` sets it below every step of
             the crash-free support; :class:`wrappers.LearnedReward` ``terminal="infeasible"`` pays it), or
             ``None``. Offset included.
+        env: the env config (:mod:`irl_gym.envspec`, ``{"id", "kwargs"}``) of the env the reward was learned
+            in, or ``None``; ``irl-gym train`` trains in it unless told otherwise.
     """
 
     kind: str = ""
@@ -62,6 +64,7 @@ class RewardModel:
     feature_map: dict | None
     offset: float
     crash_reward: float | None = None
+    env: dict | None = None
 
     @property
     def dim(self) -> int:
@@ -93,7 +96,8 @@ class RewardModel:
         return {
             "schema_version": SCHEMA_VERSION, "kind": self.kind, "feature_names": list(self.feature_names),
             "feature_map": self.feature_map, "offset": float(self.offset),
-        } | ({} if self.crash_reward is None else {"crash_reward": float(self.crash_reward)})
+        } | ({} if self.crash_reward is None else {"crash_reward": float(self.crash_reward)}) \
+            | ({} if self.env is None else {"env": self.env})
 
     def to_dict(self) -> dict[str, Any]:
         """``{"meta": JSON-able dict, "arrays": {name: np.ndarray}}``."""
@@ -226,6 +230,11 @@ def reward_from_dict(d: dict[str, Any], *, source: str = "reward dict") -> Rewar
         if not np.isfinite(crash):
             raise RewardFileError(f"{source}: crash_reward must be a finite number, got {crash!r}")
         model.crash_reward = float(crash)
+    env = d["meta"].get("env")
+    if env is not None:
+        if not (isinstance(env, dict) and isinstance(env.get("id"), str)):
+            raise RewardFileError(f"{source}: env must be an env config with an 'id', got {env!r}")
+        model.env = env
     return model
 
 

@@ -146,9 +146,10 @@ def test_layers():
     bad = []
     for m, deps in g.items():
         for d in deps:
-            if d == "irl_gym.cli":
+            in_cli = _within(m, ("irl_gym.cli",))
+            if _within(d, ("irl_gym.cli",)) and not in_cli:
                 bad.append(f"{m} imports the CLI")
-            if not _within(m, DOMAINS) and m != "irl_gym.cli" and _within(d, DOMAINS):
+            if not _within(m, DOMAINS) and not in_cli and _within(d, DOMAINS):
                 bad.append(f"core module {m} imports the domain module {d}")
             if _within(m, ("wrappers",)) and _within(d, LEARNERS):
                 bad.append(f"wrapper {m} imports the learner {d}")

@@ -1,0 +1,163 @@
+"""``irl-gym learn``: a reward from demonstrations, for highway-env, any Gymnasium env, or a finite model."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from enum import Enum
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from irl_gym import demos
+from irl_gym.atomic import write_text_atomic
+from irl_gym.cli.common import app, console, is_highway_env, parse_json_option, sparkline
+from irl_gym.envspec import env_config_of as generic_env_config_of
+from irl_gym.envspec import make_env
+from irl_gym.features import ObservationActionFeatures, make_feature_map
+from irl_gym.highway.agents import read_agent
+from irl_gym.highway.cioc.learn import learn_cioc
+from irl_gym.tabular.env_learn import has_finite_model, learn_tabular
+from irl_gym.trajectory.learn import LearnConfig, env_id_of
+from irl_gym.trajectory.learn import learn as learn_reward
+from irl_gym.trajectory.rollout import default_cache_dir
+
+
+class Algo(str, Enum):
+    maxent = "maxent"
+    mmp = "mmp"
+    cioc = "cioc"
+
+
+class RewardKind(str, Enum):
+    linear = "linear"
+    neural = "neural"
+    gp = "gp"
+
+
+@app.command()
+def learn(
+    demos_dir: pathlib.Path = typer.Argument(..., help="Demonstrations (a Minari dataset, e.g. from irl-gym record)."),
+    algo: Algo = typer.Option(Algo.maxent, help="maxent (MaxEnt IRL) or mmp (Maximum Margin Planning); cioc for continuous highway scenes."),
+    out: pathlib.Path = typer.Option(..., help="Reward file to write (.npz); a .json report is written beside it."),
+    candidates: int = typer.Option(32, min=1, help="Proposal trajectories per demo."),
+    workers: int = typer.Option(1, min=1, help="Worker processes for candidate rollouts and plans."),
+    rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds: plans under the current reward (highway) or an SB3 agent trained on it (other envs) join the candidates."),
+    beam: int = typer.Option(2, min=1, help="highway: beam width of the constraint-generation planner."),
+    reserve: int = typer.Option(1, min=0, help="highway: safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
+    plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
+    reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
+    cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
+    no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
+    seed: int = typer.Option(0, help="Seed of the proposal library."),
+    features: str = typer.Option("auto", help="Feature map to learn over: auto (highway: highway_style for demos recorded with the highway map, else the recorded one; other envs: the recorded one, else observation and action with squares and an absorbing indicator), recorded, a registered kind (e.g. highway_style) or a feature-map config as a JSON object."),
+    crash: str = typer.Option("auto", help="Episodes that end early: auto (highway: infeasible; other envs: absorbing), infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the absorbing state to the horizon)."),
+    policy_steps: int = typer.Option(20_000, min=1, help="Other envs: SB3 steps of each round's agent trained on the current reward (policy in the loop)."),
+    gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
+    policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
+):
+    """Learn a reward from demonstrations: trajectory-level MaxEnt or MMP over candidate sets (highway-env and any
+    Gymnasium env that replays from its reset seed), exact tabular MaxEnt/MMP for envs with a finite model
+    (FrozenLake, Taxi, CliffWalking), or CIOC on continuous highway scenes (`irl-gym record --continuous`)."""
+    if algo == Algo.cioc:
+        _learn_cioc(demos_dir, reward, out, gp_beta)
+        return
+    if reward == RewardKind.gp:
+        raise typer.BadParameter("the GP reward is learned with --algo cioc", param_hint="--reward")
+    d = demos.load(demos_dir)
+    env_id = env_id_of(d)
+    if not is_highway_env(env_id) and env_id is not None:
+        env = make_env(generic_env_config_of(d))
+        if has_finite_model(env):
+            _learn_tabular(d, env, algo.value, out)
+            return
+    for a in policy_candidates:
+        try:
+            read_agent(a)
+        except (OSError, ValueError) as e:
+            raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint="--policy-candidates") from None
+    try:
+        cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
+                          cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,
+                          reward=reward.value, crash=None if crash == "auto" else crash, plan_demos=plan_demos,
+                          features=_features_option(features, d, env_id), policy_steps=policy_steps,
+                          policy_candidates=tuple(str(a) for a in policy_candidates))
+    except ValueError as e:
+        raise typer.BadParameter(str(e)) from None
+    model, report = learn_reward(d, cfg, progress=True)
+    if not is_highway_env(env_id):
+        model.env = report.env_config
+    path = model.save(out)
+    report_path = write_text_atomic(path.with_suffix(".json"), report.to_json())
+    _print_report(model, report, algo.value)
+    console.print(f"[green]wrote[/] {path} and {report_path}")
+
+
+def _features_option(features: str, d, env_id: str | None) -> dict | None:
+    """``--features`` as a feature-map config (``None``: the recorded one)."""
+    if features == "auto":
+        recorded = (d.feature_map_config or {}).get("kind")
+        if is_highway_env(env_id) or env_id is None:
+            return {"kind": "highway_style"} if recorded == "highway" else None
+        if d.feature_map_config is not None and d[0].features is not None:
+            return None
+        return ObservationActionFeatures(d.observation_space, d.action_space, squares=True, absorbing_indicator=True).config()
+    if features == "recorded":
+        return None
+    cfg = parse_json_option(features, "--features") if features.lstrip().startswith("{") else {"kind": features}
+    try:
+        make_feature_map(cfg)
+    except (ValueError, TypeError) as e:
+        raise typer.BadParameter(str(e), param_hint="--features") from None
+    return cfg
+
+
+def _learn_cioc(demos_dir: pathlib.Path, reward: RewardKind, out: pathlib.Path, gp_beta: str) -> None:
+    if reward == RewardKind.neural:
+        raise typer.BadParameter("--algo cioc learns --reward linear or gp", param_hint="--reward")
+    if gp_beta in ("select", "learned"):
+        beta = None if gp_beta == "learned" else "select"
+    else:
+        try:
+            beta = float(gp_beta)
+        except ValueError:
+            raise typer.BadParameter(f"select, learned or a number >= 0, got {gp_beta!r}", param_hint="--gp-beta") from None
+        if not beta >= 0:
+            raise typer.BadParameter(f"a kernel scale >= 0, got {gp_beta!r}", param_hint="--gp-beta")
+    path = learn_cioc(demos_dir, reward_kind=reward.value, out=out, gp_beta=beta)
+    console.print(f"[green]wrote[/] {path} (+ {pathlib.Path(path).with_suffix('.cioc.json').name})")
+
+
+def _learn_tabular(d, env, algo: str, out: pathlib.Path) -> None:
+    if algo not in ("maxent", "mmp"):
+        raise typer.BadParameter(f"a finite-model env learns with maxent or mmp, got {algo}", param_hint="--algo")
+    console.print(f"[cyan]{env.spec.id}[/] has a finite model (P table): exact tabular {algo} "
+                  f"(FiniteMDP.from_gymnasium), not sampled candidates")
+    model, report = learn_tabular(d, env, algo=algo)
+    model.env = generic_env_config_of(d)
+    path = model.save(out)
+    report_path = write_text_atomic(path.with_suffix(".json"), json.dumps(report | {"env_config": model.env}, indent=2))
+    console.print(f"[green]wrote[/] {path} and {report_path} ({report['n_states']} states, horizon {report['horizon']}, "
+                  f"{report['iterations']} iterations)")
+
+
+def _print_report(model, report, algo: str) -> None:
+    if hasattr(model, "weights"):
+        t = Table(title=f"learned reward ({algo}): reward = -cost, per step")
+        t.add_column("feature")
+        t.add_column("reward weight", justify="right")
+        for name, w in sorted(zip(model.feature_names, model.weights), key=lambda x: -abs(x[1])):
+            t.add_row(name, f"{w:+.4f}")
+        console.print(t)
+    c = Table(title="training curve (objective: MaxEnt mean NLL / MMP mean hinge; gap: |phi_D - E phi|)")
+    for col in ("round", "candidates/demo", "iterations", "objective", "gap"):
+        c.add_column(col)
+    for r in report.curves:
+        c.add_row(str(r["round"]), str(r["candidates"]), str(r["iterations"]), sparkline(r["objective"]), sparkline(r["gap"]))
+    console.print(c)
+    for pc in report.policy_candidates:
+        margin = "n/a (every drive crashed)" if pc["demo_margin"] is None else f"{pc['demo_margin']:+.3f}"
+        console.print(f"policy candidate {pc['agent']}: {pc['drives']} drives, {pc['crashed']} crashed; "
+                      f"mean margin of the demo over the agent's drive under the learned reward: {margin}")
+    console.print("timings: " + ", ".join(f"{k} {v:.1f}" for k, v in report.timings_s.items()))

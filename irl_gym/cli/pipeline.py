@@ -1,0 +1,81 @@
+"""``irl-gym run``: the highway main job (demos -> rewards -> SB3 agents and BC -> evaluation -> report)."""
+
+from __future__ import annotations
+
+import pathlib
+from enum import Enum
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from irl_gym.cli.common import StyleOrAll, app, console, parse_json_option, reward_scale_option
+from irl_gym.highway.experts import STYLES
+from irl_gym.highway.pipeline import run as run_pipeline
+from irl_gym.highway.resume import StageMismatch
+from irl_gym.highway.run_config import RunConfig
+
+
+class RLAlgo(str, Enum):
+    dqn = "dqn"
+    ppo = "ppo"
+
+
+class AlgoOrAll(str, Enum):
+    maxent = "maxent"
+    mmp = "mmp"
+    all = "all"
+
+
+@app.command()
+def run(
+    style: StyleOrAll = typer.Option(StyleOrAll.tailgating, help="Style(s) to learn."),
+    algo: AlgoOrAll = typer.Option(AlgoOrAll.maxent, help="IRL algorithm(s)."),
+    quick: bool = typer.Option(False, "--quick", help="Tiny sizes (≈2 min): a smoke run of the whole pipeline."),
+    full: bool = typer.Option(False, "--full", help="Flagship sizes (20 demos per style, 16 candidates per demo, 3 rounds, 20 held-out episodes; DQN 5e4 steps with --reward-scale huber)."),
+    out: pathlib.Path = typer.Option(pathlib.Path("runs/report"), help="Report folder (report.md, results.json, PNGs, GIFs; work/ holds datasets, rewards, agents)."),
+    workers: int = typer.Option(2, min=1, help="Worker processes."),
+    rl_steps: Optional[int] = typer.Option(None, min=1, help="Override the SB3 steps per agent."),
+    rl_algo: Optional[RLAlgo] = typer.Option(None, help="Override the SB3 algorithm (default dqn)."),
+    reward_scale: Optional[str] = typer.Option(None, help="The SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help). Default: huber for DQN (its Huber loss), 1 for PPO."),
+    rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
+    rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
+    rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: the reward's crash_reward (q = 1/2)."),
+    planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
+    seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
+    rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
+):
+    """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
+
+    if quick and full:
+        raise typer.BadParameter("choose one of --quick and --full")
+    styles = STYLES if style == StyleOrAll.all else (style.value,)
+    algos = ("maxent", "mmp") if algo == AlgoOrAll.all else (algo.value,)
+    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds)
+    if rl_steps is not None:
+        kw["rl_steps"] = rl_steps
+    if rl_algo is not None:
+        kw["rl_algo"] = rl_algo.value
+    if reward_scale is not None:
+        kw["rl_reward_scale"] = reward_scale_option(reward_scale)
+    if rl_hyperparameters is not None:
+        kw["rl_hyperparameters"] = parse_json_option(rl_hyperparameters, "--rl-hyperparameters")
+    if rl_demos is not None:
+        kw["rl_demos"] = rl_demos
+    if rl_crash_risk is not None:
+        if not 0 < rl_crash_risk < 1:
+            raise typer.BadParameter(f"must be in (0, 1), got {rl_crash_risk}", param_hint="--rl-crash-risk")
+        kw["rl_crash_risk"] = rl_crash_risk
+    cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig.from_flat(**kw)
+    try:
+        results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))
+    except StageMismatch as e:
+        raise typer.BadParameter(str(e), param_hint="--out") from None
+    t = Table(title="held-out seeds, default traffic: nearest expert")
+    for col in ("agent", "nearest expert", "own-style distance", "collision rate", "bar"):
+        t.add_column(col)
+    for name, r in results["styles"]["table"].items():
+        t.add_row(name, r["nearest_expert"] + (" ✓" if r["correct"] else " ✗"), f"{r['distance_to_own_expert']:.2f}",
+                  f"{r['collision_rate']:.2f}", "✓" if r["meets_bar"] else "✗")
+    console.print(t)
+    console.print(f"[green]report[/] {out / 'report.md'} ({results['timings_s']['total']:.0f} s)")

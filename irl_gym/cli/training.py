@@ -1,0 +1,148 @@
+"""``irl-gym train`` and ``irl-gym evaluate``: SB3 agents on learned rewards, and how agents do on the env's reward."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+from enum import Enum
+from typing import Optional
+
+import typer
+
+from irl_gym import agents as generic_agents
+from irl_gym.cli.common import app, console, is_highway_env, parse_json_option, reward_scale_option
+from irl_gym.envspec import env_config, make_env
+from irl_gym.highway.agents import evaluate_agent
+from irl_gym.highway.metrics import format_metrics_table, metrics_to_json
+from irl_gym.highway.training import TrainConfig, train_agent
+from irl_gym.rewards import load_reward
+from irl_gym.sb3 import SB3_ALGOS, SB3Config, evaluate, train_agent_dir
+
+RLAlgo = Enum("RLAlgo", {a: a for a in SB3_ALGOS}, type=str)
+
+
+def _env_option(env: Optional[str], env_kwargs: Optional[str]) -> dict | None:
+    """``--env`` / ``--env-kwargs`` as an env config (``None`` without ``--env``)."""
+    if env is None:
+        return None
+    try:
+        return env_config(env, parse_json_option(env_kwargs, "--env-kwargs"))
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--env") from None
+
+
+@app.command()
+def train(
+    reward_file: pathlib.Path = typer.Argument(..., help="A learned reward (.npz from irl-gym learn)."),
+    algo: RLAlgo = typer.Option(RLAlgo.dqn, help="SB3 algorithm: ppo, a2c, dqn (Discrete actions), sac, td3 (Box actions). highway-env: dqn or ppo."),
+    steps: int = typer.Option(20_000, min=1, help="Environment steps (highway-env's DQN reference: 2e4)."),
+    out: pathlib.Path = typer.Option(..., help="Agent directory to write (model.zip, agent.json, tb/)."),
+    env: Optional[str] = typer.Option(None, "--env", help="Train in this Gymnasium env instead of the reward's own."),
+    env_kwargs: Optional[str] = typer.Option(None, help="With --env: keyword arguments of gymnasium.make (JSON)."),
+    n_envs: int = typer.Option(1, min=1, help="Parallel envs."),
+    env_config: Optional[str] = typer.Option(None, help="highway-env config overrides: JSON object or JSON file (default: the reward's demos' config if recorded beside it)."),
+    seed: int = typer.Option(0, help="Seed of SB3 and the envs."),
+    terminal: str = typer.Option("auto", help="Valuation of a terminal step: auto (highway: infeasible for rewards learned with crashes infeasible, else absorbing; other envs: absorbing), infeasible, absorbing (the absorbing state persists to the horizon) or plain."),
+    eval_every: int = typer.Option(5_000, min=0, help="highway: steps between style evaluations on held-out seeds (0: none)."),
+    demos: Optional[str] = typer.Option(None, help="highway DQN: prefill the replay buffer with these demonstrations (Minari dataset), replayed in the training env and relabelled by the learned reward (DQfD-style; needs the demos' env config)."),
+    reward_scale: Optional[str] = typer.Option(None, help="highway: factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.highway.crash.huber_reward_scale). Default: 1."),
+    crash_risk: Optional[float] = typer.Option(None, help="highway, with --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), in place of the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
+    hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway: highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
+):
+    """Train an unmodified SB3 agent on a learned reward: in the env the reward was learned in (any Gymnasium env,
+    or highway-env), or in --env."""
+    hyper = parse_json_option(hyperparameters, "--hyperparameters")
+    reward = load_reward(reward_file)
+    target = _env_option(env, env_kwargs) or reward.env
+    if target is not None and not is_highway_env(target["id"]):
+        if terminal not in ("auto", "absorbing", "plain"):
+            raise typer.BadParameter("other envs than highway-env value a terminal step as absorbing or plain", param_hint="--terminal")
+        cfg = SB3Config(algo=algo.value, steps=steps, seed=seed, n_envs=n_envs, hyperparameters=hyper,
+                        terminal="absorbing" if terminal == "auto" else terminal)
+        path = train_agent_dir(reward_file, out, target, cfg, progress=True)
+        console.print(f"[green]trained[/] {algo.value} for {steps} steps in {target['id']}: {path}")
+        return
+    if algo.value not in ("dqn", "ppo"):
+        raise typer.BadParameter(f"highway-env agents are dqn or ppo, got {algo.value}", param_hint="--algo")
+    cfg = parse_json_option(env_config, "--env-config")
+    if cfg is None:
+        report = reward_file.with_suffix(".json")
+        if report.is_file():
+            cfg = json.loads(report.read_text()).get("env_config")
+    path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
+                                                     terminal=terminal, eval_every=eval_every, demos=demos,
+                                                     crash_risk=crash_risk, reward_scale=reward_scale_option(reward_scale),
+                                                     hyperparameters=hyper),
+                       progress=True)
+    console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
+
+
+def _generic_target(agent: str, env: Optional[str], env_kwargs: Optional[str]) -> tuple[dict, object | None] | None:
+    """The env config and learned reward to evaluate ``agent`` with, when it is not a highway agent (else ``None``)."""
+    given = _env_option(env, env_kwargs)
+    if generic_agents.is_agent_dir(agent):
+        meta = generic_agents.read_agent(agent)
+        own = meta.get("env")
+        if own is None and given is None:
+            return None  # a highway agent directory
+        reward = load_reward(pathlib.Path(agent) / meta["reward"]) if meta.get("reward") else None
+        return given or own, reward
+    if agent.startswith("expert:"):
+        return None
+    if given is None:
+        raise typer.BadParameter(f"{agent!r} is not an agent directory: name the env with --env", param_hint="--env")
+    return given, None
+
+
+@app.command("evaluate")
+def evaluate_command(
+    agent: str = typer.Argument(..., help="An agent directory (irl-gym train / bc), expert:STYLE (highway), or with --env: random, an SB3 .zip, module:function or path/to/file.py:function."),
+    episodes: int = typer.Option(10, min=1, help="Episodes (seeds SEED ... SEED+N-1)."),
+    seed: int = typer.Option(100, help="First reset seed (held-out seeds by convention start at 100)."),
+    env: Optional[str] = typer.Option(None, "--env", help="Evaluate in this Gymnasium env (default: the agent's own)."),
+    env_kwargs: Optional[str] = typer.Option(None, help="With --env: keyword arguments of gymnasium.make (JSON)."),
+    env_config: Optional[str] = typer.Option(None, help="highway-env overrides on top of the agent's own config (e.g. a shifted traffic)."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON: n_episodes, env_return (mean, ci95, per_episode), learned_return, ..."),
+):
+    """The env's return (and the learned return, for an agent trained on a learned reward) over held-out seeds; for
+    highway-env also the style metrics."""
+    target = _generic_target(agent, env, env_kwargs)
+    if target is not None:
+        cfg, reward = target
+        probe = make_env(cfg)
+        policy = generic_agents.load_agent(agent, probe, seed=seed)
+        probe.close()
+        res = evaluate(policy, cfg, episodes=episodes, seed=seed, reward=reward) | {"agent": agent, "env": cfg}
+        if as_json:
+            typer.echo(json.dumps(res, indent=2))
+            return
+        r = res["env_return"]
+        console.print(f"{agent} in {cfg['id']}, {episodes} episodes from seed {seed}: env return {r['mean']:.3f} "
+                      f"(95 % CI {r['ci95'][0]}, {r['ci95'][1]})")
+        if res["learned_return"] is not None:
+            console.print(f"learned return {res['learned_return']['mean']:.3f}")
+        return
+    _evaluate_highway(agent, episodes, seed, parse_json_option(env_config, "--env-config"), as_json)
+
+
+def _evaluate_highway(agent: str, episodes: int, seed: int, cfg: dict | None, as_json: bool) -> None:
+    try:
+        res = evaluate_agent(agent, episodes=episodes, seed=seed, env_config=cfg)
+    except (FileNotFoundError, ValueError) as e:
+        raise typer.BadParameter(str(e), param_hint="AGENT") from None
+    per_episode = [float(ep.rewards.sum()) for ep in res["episodes"]]
+    if as_json:
+        out = {"agent": res["agent"], "kind": res["kind"], "seeds": res["seeds"], "n_episodes": len(res["seeds"]),
+               "metrics": metrics_to_json(res["metrics"]),
+               "env_return": dict(zip(("mean", "ci95_low", "ci95_high"), res["env_return"]))
+               | {"ci95": list(res["env_return"][1:]), "per_episode": per_episode}}
+        if res["learned_return"] is not None:
+            out["learned_return"] = dict(zip(("mean", "ci95_low", "ci95_high"), res["learned_return"])) | {"ci95": list(res["learned_return"][1:])}
+        typer.echo(json.dumps(out, indent=2))
+        return
+    console.print(format_metrics_table(res["metrics"], title=f"{agent} ({res['kind']})"))
+    m, lo, hi = res["env_return"]
+    console.print(f"env return: {m:.3f} [{lo:.3f}, {hi:.3f}]")
+    if res["learned_return"] is not None:
+        m, lo, hi = res["learned_return"]
+        console.print(f"learned return: {m:.3f} [{lo:.3f}, {hi:.3f}]")
