@@ -110,7 +110,9 @@ def _features(spec: Any, env: gym.Env) -> Any:
             raise ValueError(f"features must be 'auto', None, a feature map or its config dict, got {spec!r}")
         supported = (gym.spaces.Box, gym.spaces.Discrete)
         if isinstance(env.observation_space, supported) and isinstance(env.action_space, supported):
-            return ObservationActionFeatures(env.observation_space, env.action_space)
+            # the generic default of the learners: squares let a linear reward prefer an entry near 0, the absorbing
+            # indicator value an episode's end (failing CartPole, reaching MountainCar's goal) on its own
+            return ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True)
         return None
     if spec is None or isinstance(spec, FeatureMap):
         return spec

@@ -36,11 +36,13 @@ def test_random_cartpole_is_seeded_and_records_episode_seeds(tmp_path):
     # the same seed's reset observation as a plain env's
     env = gym.make("CartPole-v1")
     np.testing.assert_array_equal(env.reset(seed=8)[0], a.episodes[1].observations[0])
-    # episodes end as the env ends them, and the auto features are phi(s') ++ one-hot(a)
+    # episodes end as the env ends them, and the auto features are phi(s') ++ one-hot(a) ++ phi(s')^2 ++ [absorbing]
     ep = a.episodes[0]
     assert ep.terminated or ep.truncated
     np.testing.assert_allclose(ep.features[:, :4], ep.observations[1:])
-    np.testing.assert_array_equal(ep.features[:, 4:].argmax(1), ep.actions)
+    np.testing.assert_array_equal(ep.features[:, 4:6].argmax(1), ep.actions)
+    np.testing.assert_allclose(ep.features[:, 6:10], ep.observations[1:] ** 2)
+    np.testing.assert_array_equal(ep.features[:, 10], 0.0)
 
 
 def test_random_policy_replays_exactly(tmp_path):
@@ -81,10 +83,11 @@ def test_frozenlake_discrete_observations(tmp_path):
     for ep in d.episodes:
         assert ep.observations[0] == 0  # the start cell
         assert len(ep.actions) <= 20
-        # one-hot next state (16) ++ one-hot action (4)
-        assert ep.features.shape == (len(ep.actions), 20)
+        # one-hot next state (16) ++ one-hot action (4) ++ [absorbing] (no squares of a Discrete observation)
+        assert ep.features.shape == (len(ep.actions), 21)
         np.testing.assert_array_equal(ep.features[:, :16].argmax(1), ep.observations[1:])
-        np.testing.assert_array_equal(ep.features[:, 16:].argmax(1), ep.actions)
+        np.testing.assert_array_equal(ep.features[:, 16:20].argmax(1), ep.actions)
+        np.testing.assert_array_equal(ep.features[:, 20], 0.0)
         # deterministic lake: the next cell follows from the action
         env = gym.make("FrozenLake-v1", **kwargs)
         env.reset(seed=ep.seed)

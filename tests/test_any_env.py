@@ -1,0 +1,154 @@
+"""Any Gymnasium env from the command line and the API: record -> learn -> train -> evaluate (tiny budgets)."""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from irl_gym import demos
+from irl_gym.cli import app
+from irl_gym.demos import DemonstrationError
+from irl_gym.features import ObservationActionFeatures
+from irl_gym.gym_domain import GYM
+from irl_gym.recording import record_demos
+from irl_gym.rewards import LinearReward, load_reward
+from irl_gym.trajectory.domain import domain_for_env
+from irl_gym.trajectory.learn import LearnConfig, learn
+from wrappers import LearnedReward
+
+runner = CliRunner()
+
+
+def _ok(args):
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    return res.output
+
+
+@pytest.fixture(scope="module")
+def cartpole_demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cp") / "demos"
+    expert = tmp_path_factory.mktemp("pol") / "expert.py"
+    expert.write_text("def act(obs):\n    x, v, th, w = obs\n    return int(th + 0.5 * w + 0.01 * x + 0.1 * v > 0)\n")
+    _ok(["record", "--env", "CartPole-v1", "--policy", f"{expert}:act", "--episodes", "3", "--seed", "0",
+         "--max-steps", "60", "--out", str(out)])
+    return out
+
+
+def test_the_generic_domain_takes_envs_no_other_domain_claims():
+    assert domain_for_env("CartPole-v1") is GYM
+    assert domain_for_env("highway-fast-v0").name == "irl_gym.highway.domain:HIGHWAY"
+
+
+def test_cli_record_learn_train_evaluate_on_cartpole(cartpole_demos, tmp_path):
+    d = demos.load(cartpole_demos)
+    assert len(d) == 3 and [ep.seed for ep in d] == [0, 1, 2]
+    reward_file = tmp_path / "r.npz"
+    _ok(["learn", str(cartpole_demos), "--out", str(reward_file), "--candidates", "6", "--rounds", "0",
+         "--cache-dir", str(tmp_path / "cache")])
+    r = load_reward(reward_file)
+    assert r.env["id"] == "CartPole-v1"  # the reward file carries its env
+    assert "absorbing" in r.feature_names and "obs[2]^2" in r.feature_names  # the generic default features
+    agent = tmp_path / "agent"
+    _ok(["train", str(reward_file), "--algo", "ppo", "--steps", "256", "--out", str(agent),
+         "--hyperparameters", '{"n_steps": 128, "batch_size": 64}'])
+    out = json.loads(_ok(["evaluate", str(agent), "--episodes", "3", "--seed", "100", "--json"]))
+    assert out["n_episodes"] == 3 and len(out["env_return"]["per_episode"]) == 3
+    assert out["env_return"]["mean"] == pytest.approx(np.mean(out["env_return"]["per_episode"]))
+    assert out["learned_return"] is not None and len(out["learned_return"]["per_episode"]) == 3
+    # CartPole pays 1 per step: the env return is the episode length
+    assert out["env_return"]["per_episode"] == out["episode_length"]["per_episode"]
+
+
+def test_cli_evaluates_random_and_function_policies(tmp_path):
+    rnd = json.loads(_ok(["evaluate", "random", "--env", "CartPole-v1", "--episodes", "4", "--json"]))
+    f = tmp_path / "p.py"
+    f.write_text("def act(obs):\n    return 0\n")
+    left = json.loads(_ok(["evaluate", f"{f}:act", "--env", "CartPole-v1", "--episodes", "4", "--json"]))
+    assert rnd["n_episodes"] == left["n_episodes"] == 4
+    assert rnd["env_return"]["mean"] > left["env_return"]["mean"]  # always pushing left falls fastest
+    res = runner.invoke(app, ["evaluate", "random", "--episodes", "2"])
+    assert res.exit_code == 2 and "--env" in res.output
+
+
+def test_cli_bc_on_cartpole_evaluates_in_its_env(cartpole_demos, tmp_path):
+    _ok(["bc", str(cartpole_demos), "--out", str(tmp_path / "bc"), "--epochs", "5"])
+    out = json.loads(_ok(["evaluate", str(tmp_path / "bc"), "--episodes", "2", "--json"]))
+    assert out["env"]["id"] == "CartPole-v1" and out["learned_return"] is None
+
+
+def test_cli_learn_uses_the_exact_tabular_solver_for_a_finite_model(tmp_path):
+    path = record_demos("FrozenLake-v1", "random", episodes=4, seed=0, out=tmp_path / "fl", env_kwargs={"is_slippery": False})
+    out = _ok(["learn", str(path), "--out", str(tmp_path / "r.npz")])
+    assert "finite model" in out and "tabular" in out
+    r = load_reward(tmp_path / "r.npz")
+    assert r.env["id"] == "FrozenLake-v1" and r.env["kwargs"]["is_slippery"] is False
+    assert r.feature_names[:16] == tuple(f"obs[{i}]" for i in range(16))
+
+
+class _Unseeded(gym.Env):
+    """An env whose reset ignores its seed: replays from a demo's seed cannot reproduce the demo."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float64)
+    action_space = gym.spaces.Discrete(2)
+    _calls = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        type(self)._calls += 1
+        self.x = np.array([0.1 * (type(self)._calls % 7)])
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = np.clip(self.x + (0.1 if action else -0.1), -1, 1)
+        return self.x.copy(), 0.0, False, False, {}
+
+
+def test_an_env_that_does_not_replay_from_its_seed_is_refused(tmp_path):
+    if "irl_gym_test/Unseeded-v0" not in gym.registry:
+        gym.register("irl_gym_test/Unseeded-v0", entry_point="tests.test_any_env:_Unseeded", max_episode_steps=5)
+    base = gym.make("irl_gym_test/Unseeded-v0")
+    phi = ObservationActionFeatures(base.observation_space, base.action_space)
+    path = record_demos("irl_gym_test/Unseeded-v0", "random", episodes=2, seed=0, out=tmp_path / "u", features=phi)
+    with pytest.raises(DemonstrationError, match="not deterministic enough for candidate replay"):
+        learn(demos.load(path), LearnConfig(candidates=2, rounds=0))
+
+
+def test_box_actions_are_learned_from_perturbed_and_random_candidates(tmp_path):
+    path = record_demos("Pendulum-v1", "random", episodes=2, seed=0, out=tmp_path / "p", max_steps=15)
+    d = demos.load(path)
+    reward, report = learn(d, LearnConfig(candidates=4, rounds=0, bc_proposals=1, cache_dir=str(tmp_path / "c")))
+    assert report.candidates_per_demo == [5, 5]  # 4 proposals + 1 BC drive, none equal to the demo
+    assert np.all(np.isfinite(reward.weights)) and reward.env is None
+
+
+def test_absorbing_valuation_makes_a_reward_offset_irrelevant_to_ending_early():
+    """The survival bias: with terminal="plain" a reward shifted to be negative everywhere pays an agent for
+    ending the episode early; with terminal="absorbing" (the default for other envs than highway) the terminal
+    step is paid to the horizon, so the offset moves both choices alike."""
+    env = gym.make("CartPole-v1")
+    phi = ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True)
+    w = np.zeros(phi.dim)
+    w[phi.names.index("obs[2]^2")] = -1.0
+
+    def returns(offset, terminal):
+        r = LinearReward(w, phi.names, phi.config(), offset=offset)
+        out = []
+        for action in (0, None):  # always left (falls early), a balancing rule (survives the horizon)
+            e = LearnedReward(gym.make("CartPole-v1", max_episode_steps=60), r, terminal=terminal, gamma=1.0, horizon=60)
+            obs, _ = e.reset(seed=0)
+            total, done = 0.0, False
+            while not done:
+                a = action if action is not None else int(obs[2] + 0.5 * obs[3] > 0)
+                obs, rew, te, tr, _ = e.step(a)
+                total, done = total + rew, te or tr
+            out.append(total)
+        return out
+
+    fall, survive = returns(0.0, "absorbing")
+    fall_neg, survive_neg = returns(-5.0, "absorbing")
+    assert survive - fall == pytest.approx(survive_neg - fall_neg)  # both paid for 60 steps
+    plain_fall, plain_survive = returns(-5.0, "plain")
+    assert plain_fall > plain_survive  # without it, ending early pays
