@@ -32,6 +32,7 @@ theme:
 
 exclude_docs: |
   gen_ref_pages.py
+  gen_cli_page.py
 
 markdown_extensions:
   - admonition
@@ -57,6 +58,7 @@ plugins:
   - gen-files:
       scripts:
         - docs/gen_ref_pages.py
+        - docs/gen_cli_page.py
   - literate-nav:
       nav_file: SUMMARY.md
   - section-index

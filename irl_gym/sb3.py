@@ -49,6 +49,12 @@ class SB3Config:
             the module docstring) or ``"plain"``.
         hyperparameters: SB3 keyword arguments over the algorithm's own defaults (e.g. ``{"gamma": 0.99}``).
         net_arch: hidden sizes of the policy/value networks.
+        normalize_reward: scale the learned reward by a running estimate of the return's standard deviation (SB3's
+            ``VecNormalize(norm_obs=False, norm_reward=True)``, as imitation does for AIRL/GAIL): a learned reward's
+            scale is arbitrary (MaxEnt's weights are only as large as the demos' separation needs), and the
+            optimiser's step sizes assume rewards of order one. Acting is unchanged (observations are not normalised).
+        torch_threads: torch intra-op threads while training (``None``: torch's setting). One by default: small
+            MLP batches gain nothing from more, and idle OpenMP threads take the cores the envs need.
     """
 
     algo: str = "ppo"
@@ -58,6 +64,8 @@ class SB3Config:
     terminal: str = "absorbing"
     hyperparameters: dict | None = None
     net_arch: tuple[int, ...] = (64, 64)
+    normalize_reward: bool = True
+    torch_threads: int | None = 1
 
     def __post_init__(self):
         if self.algo not in SB3_ALGOS:
@@ -91,10 +99,11 @@ def reward_env(reward: RewardModel, env_config: dict, *, terminal: str, gamma: f
     return LearnedReward(env, reward, terminal=terminal, gamma=gamma, horizon=horizon_of(env, 1000))
 
 
-def train_on_reward(reward: RewardModel, env_config: dict, config: SB3Config | None = None, *, progress: bool = False,
+def train_on_reward(reward: RewardModel | None, env_config: dict, config: SB3Config | None = None, *, progress: bool = False,
                     tensorboard_log: str | None = None):
-    """An SB3 model trained on ``reward`` in the env of ``env_config`` (see :class:`SB3Config`)."""
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor  # lazy: heavy dependency, imported where used
+    """An SB3 model trained on ``reward`` in the env of ``env_config`` (see :class:`SB3Config`); ``reward=None``: on the
+    env's own reward (the baseline a learned reward is compared with, by the same trainer)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor, VecNormalize  # lazy: heavy dependency, imported where used
 
     cfg = config or SB3Config()
     cls = sb3_class(cfg.algo)
@@ -106,17 +115,27 @@ def train_on_reward(reward: RewardModel, env_config: dict, config: SB3Config | N
 
     def make(i):
         def thunk():
-            env = reward_env(reward, env_config, terminal=cfg.terminal, gamma=gamma)
+            env = make_env(env_config) if reward is None else reward_env(reward, env_config, terminal=cfg.terminal, gamma=gamma)
             env.reset(seed=cfg.seed + i)
             return env
         return thunk
 
     venv = VecMonitor(DummyVecEnv([make(i) for i in range(cfg.n_envs)]))
+    if cfg.normalize_reward and reward is not None:
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
     venv.seed(cfg.seed)
     model = cls("MlpPolicy", venv, seed=cfg.seed, verbose=0, device="cpu", policy_kwargs={"net_arch": list(cfg.net_arch)},
                 tensorboard_log=tensorboard_log, **hyper)
-    model.learn(cfg.steps, progress_bar=progress)
-    venv.close()
+    import torch  # lazy: heavy dependency, imported where used
+
+    threads = torch.get_num_threads()
+    if cfg.torch_threads:
+        torch.set_num_threads(int(cfg.torch_threads))
+    try:
+        model.learn(cfg.steps, progress_bar=progress)
+    finally:
+        torch.set_num_threads(threads)
+        venv.close()
     return model
 
 

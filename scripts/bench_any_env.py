@@ -1,0 +1,163 @@
+"""Benchmark: learned rewards on Gymnasium's classic envs, re-optimised by SB3, against BC and SB3 on the true reward.
+
+usage: python scripts/bench_any_env.py [--envs CartPole-v1 MountainCar-v0 Pendulum-v1 FrozenLake-v1 LunarLander-v3]
+                                       [--demos 20] [--seeds 1] [--out runs/bench-any-env]
+
+Per env: scripted experts where a short rule solves the env (CartPole, MountainCar, Pendulum; FrozenLake 8x8
+slippery: the optimal policy of its exact model; LunarLander: PPO trained on the true reward by this script)
+record ``--demos`` demonstrations (seeds 0..), written to ``OUT/ENV/demos`` and never committed. Then:
+
+- MaxEnt and MMP (``irl_gym.trajectory.learn``; the exact tabular solvers for FrozenLake) learn a reward,
+- an SB3 agent trains on it (``irl_gym.sb3.train_on_reward``; the per-env algorithm and steps of ``SETTINGS``),
+- BC clones the demos, and the same SB3 agent trains on the env's true reward for the same steps,
+
+and each is evaluated on 20 held-out episodes (seeds 1000..) on the env's own reward. The table gives the
+normalised return ``(agent - random) / (expert - random)`` and the wall time of learn + train per env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import shutil
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from irl_gym import demos as demos_mod
+from irl_gym.bc import BCConfig, train_bc
+from irl_gym.envspec import env_config, make_env
+from irl_gym.recording import record_demos
+from irl_gym.sb3 import SB3Config, evaluate, sb3_class, train_on_reward
+from irl_gym.tabular import FiniteMDP, gymnasium_reward, hard_value_iteration
+from irl_gym.tabular.env_learn import learn_tabular
+from irl_gym.trajectory.learn import LearnConfig, learn
+
+SETTINGS = {
+    "CartPole-v1": {"algo": "ppo", "steps": 60_000, "policy_steps": 20_000, "rounds": 1},
+    "MountainCar-v0": {"algo": "dqn", "steps": 100_000, "policy_steps": 30_000, "rounds": 1,
+                       "hyper": {"learning_rate": 4e-3, "batch_size": 128, "buffer_size": 10_000, "learning_starts": 1000,
+                                 "gamma": 0.98, "target_update_interval": 600, "train_freq": 16, "gradient_steps": 8,
+                                 "exploration_fraction": 0.2, "exploration_final_eps": 0.07}},
+    "Pendulum-v1": {"algo": "sac", "steps": 20_000, "policy_steps": 10_000, "rounds": 1},
+    "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}},
+    "LunarLander-v3": {"algo": "ppo", "steps": 300_000, "policy_steps": 50_000, "rounds": 1},
+}
+
+
+def cartpole(obs):
+    x, v, th, w = obs
+    return int(th + 0.5 * w + 0.01 * x + 0.1 * v > 0)
+
+
+def mountaincar(obs):
+    return 2 if obs[1] >= 0 else 0
+
+
+def pendulum(obs):
+    c, s, w = obs
+    th = np.arctan2(s, c)
+    if c > 0.85:  # near the top: PD on the angle
+        return np.clip([-(10 * th + 2 * w)], -2, 2).astype(np.float32)
+    energy = 0.5 * w * w + 15 * c  # 15 upright at rest; pump energy in the direction of motion
+    return np.clip([2.0 * (1 if w >= 0 else -1) if energy < 15 else -0.3 * w], -2, 2).astype(np.float32)
+
+
+def frozenlake_expert(env_kwargs):
+    env = gym.make("FrozenLake-v1", **env_kwargs)
+    mdp = FiniteMDP.from_gymnasium(env)
+    _, q, _ = hard_value_iteration(mdp, -gymnasium_reward(env))  # cost = -reward
+    return lambda obs: int(np.argmin(q[0, int(obs)]))
+
+
+def expert_for(env_id: str, cfg: dict, out: pathlib.Path):
+    if env_id == "CartPole-v1":
+        return cartpole
+    if env_id == "MountainCar-v0":
+        return mountaincar
+    if env_id == "Pendulum-v1":
+        return pendulum
+    if env_id == "FrozenLake-v1":
+        return frozenlake_expert(cfg.get("kwargs", {}))
+    model = sb3_class("ppo")("MlpPolicy", make_env(env_config(env_id)), seed=0, verbose=0, device="cpu")
+    model.learn(cfg["steps"] * 2)  # an SB3 expert on the true reward
+    return lambda obs: model.predict(obs, deterministic=True)[0]
+
+
+def norm(x, rnd, exp):
+    return (x - rnd) / (exp - rnd) if exp != rnd else float("nan")
+
+
+def run_env(env_id: str, args, out: pathlib.Path) -> dict:
+    cfg = SETTINGS[env_id]
+    ecfg = env_config(env_id, cfg.get("kwargs"))
+    expert = expert_for(env_id, cfg, out)
+    ds = out / "demos"
+    shutil.rmtree(ds, ignore_errors=True)
+    path = record_demos(env_id, _Spec(expert), episodes=args.demos, seed=0, out=ds, env_kwargs=ecfg["kwargs"])
+    d = demos_mod.load(path)
+    space = make_env(ecfg).action_space
+    ev = {"expert": evaluate(expert, ecfg, episodes=20, seed=1000)["env_return"]["mean"],
+          "random": evaluate(lambda o: space.sample(), ecfg, episodes=20, seed=1000)["env_return"]["mean"]}
+    rows, times = {}, {}
+    sb3 = SB3Config(algo=cfg["algo"], steps=cfg["steps"], hyperparameters=cfg.get("hyper"))
+    for algo in ("maxent", "mmp"):
+        t0 = time.perf_counter()
+        if env_id == "FrozenLake-v1":
+            reward, _ = learn_tabular(d, make_env(ecfg), algo=algo)
+        else:
+            reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 1), policy_steps=cfg.get("policy_steps", 20_000),
+                                             policy_algo=cfg["algo"], workers=2, cache_dir=str(out / "cache")))
+        model = train_on_reward(reward, ecfg, sb3)
+        times[algo] = time.perf_counter() - t0
+        rows[algo] = evaluate(model, ecfg, episodes=20, seed=1000)["env_return"]["mean"]
+    t0 = time.perf_counter()
+    rows["bc"] = evaluate(train_bc(d, BCConfig(seed=0)), ecfg, episodes=20, seed=1000)["env_return"]["mean"]
+    times["bc"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    true = train_on_reward(None, ecfg, sb3)
+    times["true"] = time.perf_counter() - t0
+    rows["true reward"] = evaluate(true, ecfg, episodes=20, seed=1000)["env_return"]["mean"]
+    return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "expert": ev["expert"], "random": ev["random"],
+            "returns": rows, "normalised": {k: norm(v, ev["random"], ev["expert"]) for k, v in rows.items()}, "wall_s": times}
+
+
+class _Spec:
+    """A plain ``obs -> action`` function as :func:`irl_gym.recording.record_demos`' policy object."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def __call__(self, obs, env=None):
+        return self.fn(obs)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", nargs="+", default=list(SETTINGS))
+    ap.add_argument("--demos", type=int, default=20)
+    ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench-any-env"))
+    args = ap.parse_args(argv)
+    results = []
+    for env_id in args.envs:
+        if env_id not in SETTINGS:
+            print(f"unknown env {env_id!r}; expected one of {list(SETTINGS)}", file=sys.stderr)
+            return 2
+        print(f"== {env_id}", flush=True)
+        results.append(run_env(env_id, args, args.out / env_id.replace("/", "_")))
+        print(json.dumps(results[-1]), flush=True)
+    print("\n| env | SB3 | steps | MaxEnt | MMP | BC | SB3 on the true reward | learn + train (MaxEnt) |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in results:
+        n = r["normalised"]
+        print(f"| {r['env']} | {r['algo']} | {r['steps']} | {n['maxent']:.2f} | {n['mmp']:.2f} | {n['bc']:.2f} | "
+              f"{n['true reward']:.2f} | {r['wall_s']['maxent']:.0f} s |")
+    (args.out / "results.json").write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
