@@ -110,6 +110,7 @@ nav:
       - The planner: experiments/planner.md
       - Continuous IOC on highway-env: experiments/cioc-highway.md
       - Adaptation, transfer and BC: experiments/adaptation-transfer.md
+      - Classic Gymnasium envs: experiments/any-env.md
   - Benchmarks: benchmarks.md
   - Command line: cli.md
   - API reference: reference/
