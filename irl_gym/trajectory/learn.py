@@ -201,6 +201,15 @@ def _workdir(cfg: LearnConfig) -> pathlib.Path:
     return pathlib.Path(tempfile.mkdtemp(prefix="irl-gym-policies-"))
 
 
+def _group(flat: list, sizes: list[int]) -> list[list]:
+    """``flat`` cut into consecutive lists of ``sizes``."""
+    out, i = [], 0
+    for n in sizes:
+        out.append(list(flat[i : i + n]))
+        i += n
+    return out
+
+
 def _dedupe(trajs: list[Trajectory]) -> list[Trajectory]:
     seen, out = set(), []
     for t in trajs:
@@ -333,10 +342,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     signatures = _policy_drives(dom, cfg, demos, specs, env_cfg, H)
     trajs = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], workers=cfg.workers,
                          progress=progress, desc="candidates", unit="traj")
-    cands, i = [], 0
-    for ss in specs:
-        cands.append(trajs[i : i + len(ss)])
-        i += len(ss)
+    cands = _group(trajs, [len(ss) for ss in specs])
     _check_policy_replays(cfg, cands, n_lib, signatures)
     policy_trajs = [[cs[n + k] for cs, n in zip(cands, n_lib)] for k in range(len(cfg.policy_candidates))]
     timings["rollouts_s"] = time.perf_counter() - t0
@@ -369,12 +375,10 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
                                            steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress)
-            flat = [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss]
-            drives = parallel_map(cached_rollout, flat, workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
-            k = 0
-            for i, ss in enumerate(round_specs):
-                cands[i].extend(drives[k : k + len(ss)])
-                k += len(ss)
+            drives = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss],
+                                  workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
+            for cs, new in zip(cands, _group(drives, [len(ss) for ss in round_specs])):
+                cs.extend(new)
         timings["plans_s"] += time.perf_counter() - tp
     timings["fit_s"] = time.perf_counter() - t1 - timings["plans_s"]
     report.cost_weights = [] if w is None else [float(x) for x in w]
