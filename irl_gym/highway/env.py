@@ -100,7 +100,7 @@ def canonical_observation(obs: dict[str, Any] | None) -> dict[str, Any] | None:
 
 
 def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | None = None, *,
-                     fast_observation: bool = True) -> gym.Env:
+                     fast_observation: bool = True, fast_simulation: bool = True) -> gym.Env:
     """Make ``highway-fast-v0`` with the shared irl-gym action config.
 
     Args:
@@ -108,6 +108,9 @@ def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | No
         render_mode: ``None`` or ``"rgb_array"`` (headless 600x150 frames).
         fast_observation: compute the ``Kinematics`` observation with numpy instead of pandas
             (:class:`irl_gym.highway.fast_obs.FastKinematics`: the identical array, a faster step).
+        fast_simulation: run the traffic on :mod:`irl_gym.highway.fastsim` (the same bits as highway-env's
+            simulation, several times faster); ``False`` gives highway-env's own. Falls back to it, with a
+            warning, on a highway-env version the layer was not verified against.
 
     Returns:
         The env (with gymnasium's usual wrappers, and :class:`~irl_gym.highway.fast_obs.FastKinematics` outermost
@@ -122,6 +125,10 @@ def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | No
     if render_mode not in (None, "rgb_array"):
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
     env = gym.make(ENV_ID, config=highway_config(config), render_mode=render_mode)
+    if fast_simulation:
+        from irl_gym.highway.fastsim import accelerate
+
+        accelerate(env)
     if fast_observation:
         from irl_gym.highway.fast_obs import FastKinematics
 
