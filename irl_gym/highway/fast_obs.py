@@ -9,9 +9,10 @@ SB3 agents are unchanged bit for bit (tested step by step against highway-env's 
 option: features, absolute, normalize, clip, order, see_behind, observe_intentions).
 
 :class:`FastKinematics` is the wrapper :func:`irl_gym.highway.env.make_highway_env` applies: highway-env makes a
-new observation type at every ``reset`` (``define_spaces``), so after each reset it swaps a plain
-``KinematicObservation`` for the fast one with the same settings. Anything else (another observation type, a
-subclass) is left alone.
+new observation type at every ``reset`` (``define_spaces``), so after each ``define_spaces`` (a hook on the
+env instance, kept by deep copies of it, so that the reset's own observation is computed the fast way too) and
+after each reset it swaps a plain ``KinematicObservation`` for the fast one with the same settings. Anything
+else (another observation type, a subclass) is left alone.
 """
 
 from __future__ import annotations
@@ -82,8 +83,27 @@ def speed_up(unwrapped) -> bool:
     return True
 
 
+class _FastDefineSpaces:
+    """``env.define_spaces`` of a :class:`FastKinematics` env: highway-env's, then :func:`speed_up`."""
+
+    def __init__(self, env):
+        self.env = env
+
+    def __call__(self) -> None:
+        type(self.env).define_spaces(self.env)
+        speed_up(self.env)
+
+
 class FastKinematics(gym.Wrapper):
-    """After each ``reset``, drive highway-env's ``Kinematics`` observation with :class:`FastKinematicObservation`."""
+    """Drive highway-env's ``Kinematics`` observation with :class:`FastKinematicObservation` (from the next
+    ``define_spaces``, i.e. ``reset``, on)."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        unwrapped = env.unwrapped
+        if callable(getattr(type(unwrapped), "define_spaces", None)) and \
+                not isinstance(unwrapped.__dict__.get("define_spaces"), _FastDefineSpaces):
+            unwrapped.define_spaces = _FastDefineSpaces(unwrapped)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)

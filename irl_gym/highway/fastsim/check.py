@@ -135,7 +135,25 @@ def _lockstep(fast, stock, ctl_f, ctl_s, obs_f, obs_s, max_steps: int, label: st
     return obs_f, obs_s, done
 
 
-def compare(config: dict | None, kind: str, seeds, copy_at: int | None = None, report: Report | None = None) -> Report:
+def make_pair(config: dict | None = None, env_id: str | None = None) -> tuple:
+    """``(fast, stock)`` envs: irl-gym's (:func:`~irl_gym.highway.env.make_highway_env` with and without
+    ``fast_observation``/``fast_simulation``), or, with ``env_id``, ``gym.make(env_id, config=config)`` with the
+    layer (:func:`~irl_gym.highway.fastsim.accelerate` and the numpy observation) and without."""
+    if env_id is None:
+        from irl_gym.highway.env import make_highway_env
+
+        return make_highway_env(config), make_highway_env(config, fast_observation=False, fast_simulation=False)
+    import gymnasium as gym
+
+    from irl_gym.highway.fast_obs import FastKinematics
+    from irl_gym.highway.fastsim import accelerate
+
+    kwargs = {} if config is None else {"config": config}
+    return FastKinematics(accelerate(gym.make(env_id, **kwargs))), gym.make(env_id, **kwargs)
+
+
+def compare(config: dict | None, kind: str, seeds, copy_at: int | None = None, report: Report | None = None,
+            env_id: str | None = None) -> Report:
     """Run episodes of ``kind`` (see :class:`Controller`) on a fast and a stock env in lockstep.
 
     Args:
@@ -145,16 +163,15 @@ def compare(config: dict | None, kind: str, seeds, copy_at: int | None = None, r
         copy_at: if set, at this step of each episode also ``copy.deepcopy`` both unwrapped envs and their
             controllers, run the copies in lockstep to the end, then finish the originals.
         report: a :class:`Report` to add to.
+        env_id: compare ``gym.make(env_id)`` envs instead of irl-gym's (see :func:`make_pair`).
 
     Returns:
         The report (stops at the first mismatch).
     """
-    from irl_gym.highway.env import make_highway_env
     from irl_gym.highway.fastsim import is_accelerated
 
     report = report or Report()
-    fast = make_highway_env(config)
-    stock = make_highway_env(config, fast_observation=False, fast_simulation=False)
+    fast, stock = make_pair(config, env_id)
     horizon = 10 ** 6
     for seed in seeds:
         ctl_f, ctl_s = Controller(kind, seed), Controller(kind, seed)

@@ -25,6 +25,8 @@ from highway_env.vehicle.objects import Landmark, RoadObject
 
 from irl_gym.highway.fastsim.numerics import wrap_to_pi
 
+FAST_TYPES: set[type] = set()
+"""Registry of the fast vehicle classes (:mod:`irl_gym.highway.fastsim.vehicles` adds its own)."""
 _STOCK_HANDLE_COLLISIONS = RoadObject.handle_collisions
 _STOCK_IS_COLLIDING = RoadObject._is_colliding
 
@@ -104,7 +106,7 @@ def _lane_table(road: Road, g: LaneGeometry) -> tuple[list[float], list[tuple]]:
     half, lo, hi = g.width / 2 + 1, -g.vehicle_length, g.length + g.vehicle_length
     entries = []
     for i, v in enumerate(road.vehicles + road.objects):
-        if isinstance(v, Landmark):
+        if type(v) not in FAST_TYPES and isinstance(v, Landmark):
             continue
         x, y = v.position.tolist()
         s = x - g.sx
@@ -151,8 +153,6 @@ class FastRoad(Road):
 
     def act(self) -> None:
         """``Road.act``, with the lane tables cached while the vehicles decide (none moves in ``act``)."""
-        from irl_gym.highway.fastsim.vehicles import FAST_TYPES
-
         self._fs_frame = {} if all(type(v) in FAST_TYPES for v in self.vehicles) else None
         try:
             for vehicle in self.vehicles:
@@ -184,16 +184,55 @@ class FastRoad(Road):
 
     def step(self, dt: float) -> None:
         """``Road.step``: the same vehicle steps and ``handle_collisions`` calls in the same order, except for
-        pairs whose spherical pre-check (the first test of ``_is_colliding``, computed exactly) rules out any
-        contact, where highway-env's call has no effect."""
+        calls that provably change nothing (see :func:`collision_pairs`)."""
         vehicles, objects = self.vehicles, self.objects
         for vehicle in vehicles:
             vehicle.step(dt)
-        for i, vehicle in enumerate(vehicles):
-            for other in vehicles[i + 1:]:
-                _collide(vehicle, other, dt)
-            for other in objects:
-                _collide(vehicle, other, dt)
+        pairs = collision_pairs(vehicles, dt) if not objects else None
+        if pairs is None:
+            for i, vehicle in enumerate(vehicles):
+                for other in vehicles[i + 1:]:
+                    _collide(vehicle, other, dt)
+                for other in objects:
+                    _collide(vehicle, other, dt)
+            return
+        for i, j in pairs:
+            _collide(vehicles[i], vehicles[j], dt)
+
+
+def collision_pairs(vehicles: list, dt: float) -> list[tuple[int, int]] | None:
+    """The pairs ``(i, j)``, ``i < j``, in ``Road.step``'s order, whose ``handle_collisions`` may have an effect;
+    ``None`` where highway-env's loop over all pairs must run (a vehicle with its own collision code, a NaN).
+
+    Left out: pairs where neither vehicle checks collisions (``handle_collisions`` returns at once), and pairs
+    further apart along x than any collision threshold ``(diagonal_a + diagonal_b) / 2 + speed_a * dt`` [m]:
+    ``_is_colliding``'s norm is at least ``|dx|`` (``sqrt(fl(dx²) + fl(dy²)) >= sqrt(fl(dx²)) = |dx|`` in
+    IEEE arithmetic), so its pre-check returns "no contact" for them. Which pairs have an effect does not
+    depend on the others' effects (those only set ``impact`` and ``crashed``), so the order is kept.
+    """
+    if not all(type(v).handle_collisions is _STOCK_HANDLE_COLLISIONS for v in vehicles):
+        return None
+    n = len(vehicles)
+    xs = [v.position.tolist()[0] for v in vehicles]
+    checks = [v.check_collisions for v in vehicles]
+    if n < 2:
+        return []
+    reach = max(v.diagonal for v in vehicles) + max(max(v.speed for v in vehicles), 0.0) * dt
+    reach = reach * (1 + 1e-9) + 1e-9  # a bound on every computed threshold
+    if not (math.isfinite(reach) and all(math.isfinite(x) for x in xs)):
+        return None
+    order = sorted(range(n), key=xs.__getitem__)
+    pairs = []
+    for a, i in enumerate(order):
+        xi = xs[i]
+        for b in range(a + 1, n):
+            j = order[b]
+            if xs[j] - xi > reach:
+                break
+            if checks[i] or checks[j]:
+                pairs.append((i, j) if i < j else (j, i))
+    pairs.sort()
+    return pairs
 
 
 def _collide(a, b, dt: float) -> None:

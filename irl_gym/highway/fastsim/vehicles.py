@@ -24,7 +24,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import RoadObject
 
 from irl_gym.highway.fastsim.numerics import clip, not_zero, wrap_to_pi
-from irl_gym.highway.fastsim.road import closest_lane
+from irl_gym.highway.fastsim.road import FAST_TYPES, closest_lane
 
 _F64 = np.float64
 _QUARTER_PI = np.pi / 4
@@ -159,12 +159,10 @@ class FastIDMVehicle(IDMVehicle):
     def acceleration(self, ego_vehicle, front_vehicle=None, rear_vehicle=None) -> float:
         """``IDMVehicle.acceleration``: the IDM command [m/s²] of ``ego_vehicle`` behind ``front_vehicle``, with
         this vehicle's parameters (``DELTA``, ``COMFORT_ACC_MAX``)."""
-        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
-            return 0
-        lane = ego_vehicle.lane
         if type(ego_vehicle) not in FAST_TYPES or (front_vehicle and type(front_vehicle) not in FAST_TYPES) \
-                or (lane and getattr(lane, "_fs", None) is None):
+                or (ego_vehicle.lane and getattr(ego_vehicle.lane, "_fs", None) is None):
             return IDMVehicle.acceleration(self, ego_vehicle, front_vehicle, rear_vehicle)
+        lane = ego_vehicle.lane
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         if lane and lane.speed_limit is not None:
             ego_target_speed = clip(ego_target_speed, 0, lane.speed_limit)
@@ -191,8 +189,7 @@ class FastIDMVehicle(IDMVehicle):
         return d0 + speed * tau + speed * dv / (2 * math.sqrt(ab))
 
 
-FAST_TYPES = frozenset({FastIDMVehicle, FastMDPVehicle})
-"""Vehicle classes whose kinematics the fast methods may compute directly."""
+FAST_TYPES.update({FastIDMVehicle, FastMDPVehicle})  # the classes whose state the fast methods read directly
 FAST_OF = {IDMVehicle: FastIDMVehicle, MDPVehicle: FastMDPVehicle}
 """highway-env class -> its fast subclass (exact classes only: a subclass of them keeps its own code)."""
 STOCK_OF = {fast: stock for stock, fast in FAST_OF.items()}
