@@ -192,8 +192,6 @@ class FastIDMVehicle(IDMVehicle):
 FAST_TYPES.update({FastIDMVehicle, FastMDPVehicle})  # the classes whose state the fast methods read directly
 FAST_OF = {IDMVehicle: FastIDMVehicle, MDPVehicle: FastMDPVehicle}
 """highway-env class -> its fast subclass (exact classes only: a subclass of them keeps its own code)."""
-STOCK_OF = {fast: stock for stock, fast in FAST_OF.items()}
-"""Fast class -> the highway-env class it accelerates."""
 
 
 def speed_up_vehicles(road: Road) -> bool:
