@@ -31,7 +31,8 @@ def main() -> None:
     from irl_gym import demos
     from irl_gym.highway.recording import record_style
     from irl_gym.parallel import parallel_map
-    from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn, proposal_library
+    from irl_gym.highway.domain import HIGHWAY, proposal_library
+    from irl_gym.trajectory.learn import LearnConfig, env_config_of, learn
     from irl_gym.trajectory.rollout import rollout
 
     tmp = tempfile.mkdtemp(prefix="bench-learn-")
@@ -41,7 +42,7 @@ def main() -> None:
 
     # 1 vs 2 workers on the same rollout jobs
     specs = proposal_library(d[0].actions, args.speedup_jobs, np.random.default_rng(0))
-    jobs = [{"env_config": env_config_of(d), "seed": int(d[i % len(d)].seed), "options": None, "controller": s,
+    jobs = [{"domain": HIGHWAY.name, "env_config": env_config_of(d), "seed": int(d[i % len(d)].seed), "options": None, "controller": s,
              "features": d.feature_map_config, "horizon": len(d[0])} for i, s in enumerate(specs)]
     parallel_map(rollout, jobs[:2], workers=2)  # warm-up (imports, env construction in this process)
     times = {}

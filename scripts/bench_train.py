@@ -2,8 +2,8 @@
 
     python scripts/bench_train.py --steps 3000 --repeats 2
 
-Trains DQN (highway-env's reference hyper-parameters, ``irl_gym.agents.DQN_DEFAULTS``) on a fixed linear
-reward through :func:`irl_gym.agents.train_agent` (what ``irl-gym train`` runs) for the same number of steps
+Trains DQN (highway-env's reference hyper-parameters, ``irl_gym.highway.training.DQN_DEFAULTS``) on a fixed linear
+reward through :func:`irl_gym.highway.training.train_agent` (what ``irl-gym train`` runs) for the same number of steps
 with 1 env (``DummyVecEnv``) and 2 envs (``SubprocVecEnv``), alternating within each repeat, and prints a table
 of steps/s and the ratio to 1 env. ``learn`` is timed on its own (``steady`` column: the vec env and its
 worker processes already started, as in a long run) and so is the whole ``train_agent`` call (``total``:
@@ -98,11 +98,12 @@ def component_costs(rpath: str, steps: int = 300) -> dict[str, float]:
     import numpy as np
     from stable_baselines3 import DQN
 
-    from irl_gym.agents import DQN_DEFAULTS, _make_env_fn, horizon_of
+    from irl_gym.highway.agents import horizon_of
+    from irl_gym.highway.training import DQN_DEFAULTS, make_env_fn
     from irl_gym.rewards import load_reward
 
     reward = load_reward(rpath)
-    env = _make_env_fn(None, reward.to_dict(), DQN_DEFAULTS["gamma"], horizon_of(None), "absorbing", 0)()
+    env = make_env_fn(None, reward.to_dict(), DQN_DEFAULTS["gamma"], horizon_of(None), "absorbing", 0)()
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     for _ in range(steps):

@@ -57,8 +57,9 @@ PPO_DEFAULTS: dict[str, Any] = dict(learning_rate=5e-4, n_steps=256, batch_size=
 NET_ARCH = [256, 256]
 
 
-def _make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int,
-                 scale: float = 1.0):
+def make_env_fn(env_config: dict | None, reward_dict: dict, gamma: float, horizon: int, terminal: str, seed: int,
+                scale: float = 1.0):
+    """A picklable factory of one training env: ``LearnedReward(make_highway_env(env_config), reward)``, reset with ``seed``."""
     def make():
 
         env = make_highway_env(env_config)
@@ -189,7 +190,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
                                  None if trans is None else trans["rewards"])
     if trans is not None and scale != 1.0:
         trans = dict(trans, rewards=trans["rewards"] * scale)
-    fns = [_make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
+    fns = [make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
