@@ -14,8 +14,8 @@ Example:
     >>> from irl_gym import demos
     >>> out = record_demos("CartPole-v1", "random", episodes=2, seed=0, out=tempfile.mkdtemp() + "/cartpole")
     >>> d = demos.load(out)
-    >>> [ep.seed for ep in d.episodes], d.episodes[0].features.shape[1]  # 4 observations + 2 one-hot actions
-    ([0, 1], 6)
+    >>> [ep.seed for ep in d.episodes], d.episodes[0].features.shape[1]  # obs, one-hot action, obs², absorbing
+    ([0, 1], 11)
 """
 
 from __future__ import annotations

@@ -15,6 +15,7 @@ import highway_env  # noqa: F401  (registers the highway-* env ids)
 import numpy as np
 import inspect
 from irl_gym.highway.fast_obs import FastKinematics
+from irl_gym.highway.fastsim import accelerate
 
 ENV_ID = "highway-fast-v0"
 """Gymnasium id of the base environment (5 Hz simulation, 1 Hz decisions, 3 lanes, 20 cars, 30 s)."""
@@ -155,7 +156,6 @@ def make_highway_env(config: dict[str, Any] | None = None, render_mode: str | No
         raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
     env = gym.make(ENV_ID, config=highway_config(config), render_mode=render_mode)
     if fast_simulation:
-        from irl_gym.highway.fastsim import accelerate
 
         accelerate(env)
     if fast_observation:

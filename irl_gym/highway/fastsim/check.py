@@ -16,6 +16,12 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+import gymnasium as gym
+from irl_gym.highway.fast_obs import FastKinematics
+from irl_gym.highway.fastsim import accelerate
+from irl_gym.highway.env import make_highway_env
+from irl_gym.highway.fastsim import is_accelerated
+from irl_gym.highway.experts import StyleExpert, style_params
 
 VEHICLE_FIELDS = ("position", "heading", "speed", "lane_index", "target_lane_index", "target_speed", "timer",
                   "action", "crashed", "impact", "speed_index", "DELTA")
@@ -86,7 +92,6 @@ class Controller:
         if kind == "random":
             self.rng = np.random.default_rng(seed)
         else:
-            from irl_gym.highway.experts import StyleExpert, style_params
 
             self.expert = StyleExpert(style_params(kind), noise=0.0, seed=seed)
             self.expert.reset(seed=seed)
@@ -140,13 +145,9 @@ def make_pair(config: dict | None = None, env_id: str | None = None) -> tuple:
     ``fast_observation``/``fast_simulation``), or, with ``env_id``, ``gym.make(env_id, config=config)`` with the
     layer (:func:`~irl_gym.highway.fastsim.accelerate` and the numpy observation) and without."""
     if env_id is None:
-        from irl_gym.highway.env import make_highway_env
 
         return make_highway_env(config), make_highway_env(config, fast_observation=False, fast_simulation=False)
-    import gymnasium as gym
 
-    from irl_gym.highway.fast_obs import FastKinematics
-    from irl_gym.highway.fastsim import accelerate
 
     kwargs = {} if config is None else {"config": config}
     return FastKinematics(accelerate(gym.make(env_id, **kwargs))), gym.make(env_id, **kwargs)
@@ -168,7 +169,6 @@ def compare(config: dict | None, kind: str, seeds, copy_at: int | None = None, r
     Returns:
         The report (stops at the first mismatch).
     """
-    from irl_gym.highway.fastsim import is_accelerated
 
     report = report or Report()
     fast, stock = make_pair(config, env_id)
