@@ -26,9 +26,13 @@ def default_learn() -> LearnConfig:
 
 
 def default_train() -> TrainConfig:
-    """The run's SB3 defaults: DQN, 6·10³ steps on 2 envs, evaluated every quarter of training (``eval_every``
-    ``None``), no checkpoints, the reward scale ``"auto"`` (:func:`rl_reward_scale`)."""
-    return TrainConfig(algo="dqn", steps=6_000, n_envs=2, eval_every=None, checkpoint_every=0, reward_scale="auto")
+    """The run's SB3 defaults: DQN, 3·10⁴ steps on 2 envs, the crash valued at a 25 % risk over the style's demos
+    (``crash_risk`` 0.25, :func:`irl_gym.highway.crash.crash_reward_for_risk`), evaluated every quarter of training
+    (``eval_every`` ``None``), no checkpoints, the reward scale ``"auto"`` (:func:`rl_reward_scale`). With the
+    accelerated simulation the default run takes under 5 min here, and its SB3 tailgater is nearest the tailgating
+    expert (at 6·10³ steps and the reward's own crash value it was nearest the evasive one)."""
+    return TrainConfig(algo="dqn", steps=30_000, n_envs=2, eval_every=None, checkpoint_every=0, reward_scale="auto",
+                       crash_risk=0.25)
 
 
 @dataclass
@@ -106,7 +110,7 @@ class RunConfig:
     @classmethod
     def quick(cls, **kw) -> "RunConfig":
         """Tiny sizes (a smoke run of the whole pipeline); ``kw`` as :meth:`from_flat`."""
-        return cls.from_flat(**({"demos": 3, "candidates": 4, "rounds": 0, "beam": 2, "rl_steps": 300, "n_envs": 1,
+        return cls.from_flat(**({"demos": 3, "candidates": 4, "rounds": 0, "beam": 2, "rl_steps": 300, "n_envs": 1, "rl_crash_risk": None,
                                  "eval_episodes": 2, "shift_episodes": 1, "env_config": {"duration": 8, "vehicles_count": 8},
                                  "gifs": True, "rl_eval_every": 300} | kw))
 
@@ -114,7 +118,7 @@ class RunConfig:
     def full(cls, **kw) -> "RunConfig":
         """The flagship sizes; ``kw`` as :meth:`from_flat`."""
         return cls.from_flat(**({"styles": STYLES, "algos": ("maxent", "mmp"), "demos": 20, "candidates": 16, "rounds": 3,
-                                 "plan_demos": 10, "rl_steps": 50_000, "eval_episodes": 20, "shift_episodes": 8,
+                                 "plan_demos": 10, "rl_steps": 50_000, "rl_crash_risk": None, "eval_episodes": 20, "shift_episodes": 8,
                                  "planner_episodes": 10, "planner_shift_episodes": 5} | kw))
 
 
