@@ -315,7 +315,8 @@ def maxent_irl(
             model_counts = forward_visitation(union, policy, start, backend="exact")
         if not adjoint:
             expected = feature_counts(union, model_counts)
-            step_logp = np.log(np.maximum(policy[t_idx, s_idx, a_idx], 1e-300)) - base_at_steps
+            probs = policy[t_idx, s_idx, a_idx]  # float32 policies: 1e-300 would round to 0, use the dtype's tiny
+            step_logp = np.log(np.maximum(probs, np.finfo(probs.dtype).tiny)) - base_at_steps
         gap = demo_features - expected
         history["gap"].append(float(np.max(np.abs(gap))))
         history["log_likelihood"].append(float(step_logp.sum() / n_paths.sum()))
