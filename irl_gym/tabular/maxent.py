@@ -316,7 +316,7 @@ def maxent_irl(
         if not adjoint:
             expected = feature_counts(union, model_counts)
             probs = policy[t_idx, s_idx, a_idx]  # float32 policies: 1e-300 would round to 0, use the dtype's tiny
-            step_logp = np.log(np.maximum(probs, np.finfo(probs.dtype).tiny)) - base_at_steps
+            step_logp = np.log(np.maximum(probs, max(1e-300, float(np.finfo(probs.dtype).tiny)))) - base_at_steps
         gap = demo_features - expected
         history["gap"].append(float(np.max(np.abs(gap))))
         history["log_likelihood"].append(float(step_logp.sum() / n_paths.sum()))
