@@ -11,6 +11,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from irl_gym.highway.domain import HIGHWAY
 from irl_gym.highway.experts import STYLES
 
 app = typer.Typer(
@@ -53,9 +54,9 @@ def sparkline(values, width: int = 12) -> str:
 
 
 def is_highway_env(env_id: str | None) -> bool:
-    """Whether ``env_id`` names a highway-env env (handled by the highway domain's commands)."""
-    return bool(env_id) and (env_id.split(":")[-1].startswith(("highway", "merge", "roundabout", "intersection",
-                                                                "parking", "racetrack", "exit", "two-way", "u-turn")))
+    """Whether ``env_id`` is one the highway domain handles (:data:`irl_gym.highway.domain.HIGHWAY`'s ``env_ids``,
+    also spelled ``highway_env:ID``); every other env, other highway-env scenarios included, takes the generic path."""
+    return bool(env_id) and env_id.split(":")[-1] in HIGHWAY.env_ids
 
 
 def reward_scale_option(value: str | None):

@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from irl_gym.demos import Demonstrations, DemonstrationError
+from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.features.base import make_feature_map
 from irl_gym.parallel import parallel_map
 from irl_gym.rewards import LinearReward, NeuralReward, RewardModel
@@ -179,13 +180,7 @@ def env_config_of(demos: Demonstrations) -> dict | None:
 
 def env_id_of(demos: Demonstrations) -> str | None:
     """The env id of the dataset's env spec (``None`` when it records none)."""
-    spec = demos.metadata.get("env_spec")
-    if not spec:
-        return None
-    try:
-        return json.loads(spec).get("id")
-    except (TypeError, json.JSONDecodeError, AttributeError):
-        return None
+    return (generic_env_config_of(demos) or {}).get("id")
 
 
 def action_list(actions: np.ndarray) -> list:
