@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from typer.testing import CliRunner
@@ -207,3 +209,32 @@ def test_bar_and_seed_labels():
     assert seed_summary(table, RunConfig(seed=3)) == {}
     del table["tailgating/irl-maxent-seed4"]  # a seed missing from the table is not counted
     assert seed_summary(table, cfg)["tailgating/irl-maxent"]["seeds"] == [3, 5]
+
+
+def test_agents_trained_side_by_side_equal_those_trained_one_at_a_time(tmp_path):
+    """``train_stage`` with two agents at a time (workers 2, one env each) writes the same models as in-process."""
+    import zipfile
+
+    from irl_gym.highway.features import HighwayFeatures
+    from irl_gym.highway.pipeline import agents_at_once, train_stage
+    from irl_gym.highway.run_config import RunConfig
+    from irl_gym.highway.training import TrainConfig
+    from irl_gym.rewards import LinearReward
+
+    names = HighwayFeatures.names
+    w = np.zeros(len(names))
+    w[names.index("speed")], w[names.index("collision")] = 1.0, -5.0
+    rpath = LinearReward(w, names, HighwayFeatures().config()).save(tmp_path / "r.npz")
+    tiny = {"duration": 6, "vehicles_count": 5}
+    params = {}
+    for workers in (1, 2):
+        cfg = RunConfig.quick(workers=workers, n_envs=1)
+        assert agents_at_once(cfg) == workers
+        jobs = [(str(rpath), str(tmp_path / f"w{workers}" / f"s{s}"),
+                 TrainConfig(steps=250, n_envs=1, env_config=tiny, seed=s, eval_every=0, checkpoint_every=0, net_arch=(16,)),
+                 f"seed {s}") for s in (0, 1)]
+        train_stage("tailgating", jobs, cfg, progress=False, log=lambda m: None)
+        params[workers] = [zipfile.ZipFile(tmp_path / f"w{workers}" / f"s{s}" / "model.zip").read("policy.pth") for s in (0, 1)]
+    assert params[1] == params[2]
+    assert params[1][0] != params[1][1]  # the seeds differ, so the comparison can fail
+    assert agents_at_once(RunConfig()) == 1  # the default: 2 workers, 2 envs per agent

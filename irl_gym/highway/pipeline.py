@@ -7,7 +7,7 @@ four lanes). Each agent's style distance to every expert is computed with
 :func:`irl_gym.highway.comparison.nearest_expert`. The report folder gets ``report.md``, ``results.json``, PNG
 plots and one GIF per agent; the working files (datasets, rewards, agents) live under ``OUT/work``.
 
-The stages, in order: :func:`style_stage` (record, learn, train, clone for one style), :func:`evaluate_stage`,
+The stages, in order: :func:`style_stage` (record, learn, train (:func:`train_stage`), clone for one style), :func:`evaluate_stage`,
 :func:`planner_stage`, :func:`tables_stage`, :func:`pictures_stage`; :func:`run` strings them together and
 writes ``results.json`` and ``report.md``. A run resumes where it stopped: finished stages are kept in
 ``OUT/work`` and checked against the run's settings first (:func:`irl_gym.highway.resume.check_work`).
@@ -115,6 +115,7 @@ def style_stage(style: str, cfg: RunConfig, work: pathlib.Path, state: RunState,
     d = demos_mod.load(ds)
     state.tick("record", t0)
     state.weights[style] = {}
+    jobs = []
     for algo in cfg.algos:
         t0 = time.perf_counter()
         rpath, learned_now = learn_stage(style, algo, d, cfg, work, progress=progress, log=log)
@@ -123,23 +124,53 @@ def style_stage(style: str, cfg: RunConfig, work: pathlib.Path, state: RunState,
         state.irl_curves[f"{style}/{algo}"] = json.loads(rpath.with_suffix(".json").read_text())["curves"]
         state.rewards[f"{style}/{algo}"] = reward
         state.tick("learn", t0)
-        t0 = time.perf_counter()
         for rl_seed in rl_seeds_of(cfg):
             label, adir = agent_label(algo, rl_seed, cfg), agent_dir(work, style, algo, rl_seed, cfg)
             if (adir / "agent.json").is_file():
                 if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
                     check_agent_reuse(adir, cfg, reward, rpath, seed=rl_seed)
             else:
-                log(f"[{style}] training {cfg.train.algo} (seed {rl_seed}) on the {algo} reward for {cfg.train.steps} steps")
-                train_agent(rpath, adir, train_config(cfg, rl_seed, d), progress=progress)
+                jobs.append((str(rpath), str(adir), train_config(cfg, rl_seed, d), f"{algo} reward, seed {rl_seed}"))
             state.agents[style][label] = adir
-        state.tick("train", t0)
+    t0 = time.perf_counter()
+    train_stage(style, jobs, cfg, progress=progress, log=log)
+    state.tick("train", t0)
     t0 = time.perf_counter()
     log(f"[{style}] behaviour cloning")
     if not (work / f"bc-{style}" / "agent.json").is_file():
         save_bc_agent(train_bc(d, BCConfig(seed=cfg.seed)), work / f"bc-{style}", cfg.env_config, observation_of(d))
     state.agents[style]["bc"] = work / f"bc-{style}"
     state.tick("bc", t0)
+
+
+def agents_at_once(cfg: RunConfig) -> int:
+    """How many SB3 agents a run trains at the same time: ``workers // n_envs`` (at least 1), so that the agents'
+    env processes together use the run's workers. The default (2 workers, 2 envs per agent) trains one at a
+    time; ``--n-envs 1`` trains two at a time on two cores, which gives more steps/s in all than one agent on
+    two envs (its learner waits for both envs, then steps alone)."""
+    return max(1, cfg.workers // max(cfg.train.n_envs, 1))
+
+
+def train_stage(style: str, jobs: list[tuple], cfg: RunConfig, *, progress: bool, log) -> None:
+    """Train the SB3 agents of ``jobs`` (``(reward path, agent dir, TrainConfig, label)``), :func:`agents_at_once`
+    at a time. Each agent's result depends only on its own config and seed, not on which process trains it."""
+    if not jobs:
+        return
+    at_once = min(agents_at_once(cfg), len(jobs))
+    for *_, what in jobs:
+        log(f"[{style}] training {cfg.train.algo} on the {what} for {cfg.train.steps} steps")
+    if at_once == 1:
+        for rpath, adir, tc, _ in jobs:
+            train_agent(rpath, adir, tc, progress=progress)
+        return
+    log(f"[{style}] {len(jobs)} agents, {at_once} at a time")
+    parallel_map(_train_job, [j[:3] for j in jobs], workers=at_once, progress=progress, desc=f"train {style}", unit="agent")
+
+
+def _train_job(job: tuple) -> str:
+    rpath, adir, tc = job
+    train_agent(rpath, adir, tc, progress=False)
+    return adir
 
 
 def learn_stage(style: str, algo: str, d, cfg: RunConfig, work: pathlib.Path, *, progress: bool, log) -> tuple[pathlib.Path, bool]:
