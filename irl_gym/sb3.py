@@ -99,6 +99,35 @@ def reward_env(reward: RewardModel, env_config: dict, *, terminal: str, gamma: f
     return LearnedReward(env, reward, terminal=terminal, gamma=gamma, horizon=horizon_of(env, 1000))
 
 
+def reward_normalizer(venv, gamma: float, clip: float = 10.0, epsilon: float = 1e-8):
+    """``venv`` with its rewards divided by the running standard deviation of the discounted return, as SB3's
+    ``VecNormalize(norm_obs=False, norm_reward=True)`` does, for what ``VecNormalize`` does not take: an
+    off-policy algorithm on a Discrete observation space (SB3 2.x un-normalises each stored observation by
+    indexing it as a vector). The rewards reach the replay buffer already scaled."""
+    from stable_baselines3.common.running_mean_std import RunningMeanStd  # lazy: heavy dependency, imported where used
+    from stable_baselines3.common.vec_env import VecEnvWrapper  # lazy: heavy dependency, imported where used
+
+    class RewardNormalizer(VecEnvWrapper):
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.ret_rms = RunningMeanStd(shape=())
+            self.returns = np.zeros(self.num_envs)
+
+        def reset(self):
+            self.returns = np.zeros(self.num_envs)
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, rews, dones, infos = self.venv.step_wait()
+            self.returns = self.returns * gamma + rews
+            self.ret_rms.update(self.returns)
+            rews = np.clip(rews / np.sqrt(self.ret_rms.var + epsilon), -clip, clip).astype(np.float32)
+            self.returns[dones] = 0.0
+            return obs, rews, dones, infos
+
+    return RewardNormalizer(venv)
+
+
 def train_on_reward(reward: RewardModel | None, env_config: dict, config: SB3Config | None = None, *, progress: bool = False,
                     tensorboard_log: str | None = None):
     """An SB3 model trained on ``reward`` in the env of ``env_config`` (see :class:`SB3Config`); ``reward=None``: on the
@@ -122,7 +151,10 @@ def train_on_reward(reward: RewardModel | None, env_config: dict, config: SB3Con
 
     venv = VecMonitor(DummyVecEnv([make(i) for i in range(cfg.n_envs)]))
     if cfg.normalize_reward and reward is not None:
-        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+        if isinstance(venv.observation_space, gym.spaces.Discrete) and cls.__name__ in ("DQN", "SAC", "TD3"):
+            venv = reward_normalizer(venv, gamma)  # SB3's VecNormalize breaks off-policy replay of Discrete observations
+        else:
+            venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
     venv.seed(cfg.seed)
     model = cls("MlpPolicy", venv, seed=cfg.seed, verbose=0, device="cpu", policy_kwargs={"net_arch": list(cfg.net_arch)},
                 tensorboard_log=tensorboard_log, **hyper)

@@ -1,7 +1,7 @@
 """Benchmark: learned rewards on Gymnasium's classic envs, re-optimised by SB3, against BC and SB3 on the true reward.
 
 usage: python scripts/bench_any_env.py [--envs CartPole-v1 MountainCar-v0 Pendulum-v1 FrozenLake-v1 LunarLander-v3]
-                                       [--demos 20] [--seeds 1] [--out runs/bench-any-env]
+                                       [--demos 20] [--seeds 3] [--episodes 20] [--out runs/bench-any-env]
 
 Per env: scripted experts where a short rule solves the env (CartPole, MountainCar, Pendulum; FrozenLake 8x8
 slippery: the optimal policy of its exact model; LunarLander: PPO trained on the true reward by this script)
@@ -11,8 +11,10 @@ record ``--demos`` demonstrations (seeds 0..), written to ``OUT/ENV/demos`` and 
 - an SB3 agent trains on it (``irl_gym.sb3.train_on_reward``; the per-env algorithm and steps of ``SETTINGS``),
 - BC clones the demos, and the same SB3 agent trains on the env's true reward for the same steps,
 
-and each is evaluated on 20 held-out episodes (seeds 1000..) on the env's own reward. The table gives the
-normalised return ``(agent - random) / (expert - random)`` and the wall time of learn + train per env.
+and each is evaluated on 20 held-out episodes (seeds 1000..) on the env's own reward, for ``--seeds`` SB3 (and BC)
+seeds. The table gives the normalised return ``(agent - random) / (expert - random)``, mean and range over the
+seeds, and the wall time of learn + one SB3 training per env. Each env's result is written to
+``OUT/ENV/result.json`` when it finishes; a rerun with the same settings reuses it (resume after an interruption).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from irl_gym import demos as demos_mod
+from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
 from irl_gym.envspec import env_config, make_env
 from irl_gym.recording import record_demos
@@ -37,14 +40,14 @@ from irl_gym.tabular.env_learn import learn_tabular
 from irl_gym.trajectory.learn import LearnConfig, learn
 
 SETTINGS = {
-    "CartPole-v1": {"algo": "ppo", "steps": 60_000, "policy_steps": 20_000, "rounds": 1},
-    "MountainCar-v0": {"algo": "dqn", "steps": 100_000, "policy_steps": 30_000, "rounds": 1,
+    "CartPole-v1": {"algo": "ppo", "steps": 60_000},
+    "MountainCar-v0": {"algo": "dqn", "steps": 100_000,
                        "hyper": {"learning_rate": 4e-3, "batch_size": 128, "buffer_size": 10_000, "learning_starts": 1000,
                                  "gamma": 0.98, "target_update_interval": 600, "train_freq": 16, "gradient_steps": 8,
                                  "exploration_fraction": 0.2, "exploration_final_eps": 0.07}},
-    "Pendulum-v1": {"algo": "sac", "steps": 20_000, "policy_steps": 10_000, "rounds": 1},
-    "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}},
-    "LunarLander-v3": {"algo": "ppo", "steps": 300_000, "policy_steps": 50_000, "rounds": 1},
+    "Pendulum-v1": {"algo": "sac", "steps": 20_000},
+    "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}, "tabular": True},
+    "LunarLander-v3": {"algo": "ppo", "steps": 300_000},
 }
 
 
@@ -100,29 +103,44 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
     path = record_demos(env_id, _Spec(expert), episodes=args.demos, seed=0, out=ds, env_kwargs=ecfg["kwargs"])
     d = demos_mod.load(path)
     space = make_env(ecfg).action_space
-    ev = {"expert": evaluate(expert, ecfg, episodes=20, seed=1000)["env_return"]["mean"],
-          "random": evaluate(lambda o: space.sample(), ecfg, episodes=20, seed=1000)["env_return"]["mean"]}
+    space.seed(0)
+    ev = {"expert": evaluate(expert, ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"],
+          "random": evaluate(lambda o: space.sample(), ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"]}
+    seeds = list(range(args.seeds))
     rows, times = {}, {}
-    sb3 = SB3Config(algo=cfg["algo"], steps=cfg["steps"], hyperparameters=cfg.get("hyper"))
+
+    def sb3(seed):
+        return SB3Config(algo=cfg["algo"], steps=cfg["steps"], hyperparameters=cfg.get("hyper"), seed=seed)
+
+    def trained(reward, name, t_learn):
+        per_seed = []
+        for s in seeds:
+            t0 = time.perf_counter()
+            model = train_on_reward(reward, ecfg, sb3(s))
+            times.setdefault(name, []).append(t_learn + time.perf_counter() - t0)
+            per_seed.append(evaluate(model, ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"])
+            print(f"   {name} seed {s}: {per_seed[-1]:.1f}", flush=True)
+        rows[name] = per_seed
+
     for algo in ("maxent", "mmp"):
         t0 = time.perf_counter()
-        if env_id == "FrozenLake-v1":
+        if cfg.get("tabular"):
             reward, _ = learn_tabular(d, make_env(ecfg), algo=algo)
         else:
-            reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 1), policy_steps=cfg.get("policy_steps", 20_000),
-                                             policy_algo=cfg["algo"], workers=2, cache_dir=str(out / "cache")))
-        model = train_on_reward(reward, ecfg, sb3)
-        times[algo] = time.perf_counter() - t0
-        rows[algo] = evaluate(model, ecfg, episodes=20, seed=1000)["env_return"]["mean"]
-    t0 = time.perf_counter()
-    rows["bc"] = evaluate(train_bc(d, BCConfig(seed=0)), ecfg, episodes=20, seed=1000)["env_return"]["mean"]
-    times["bc"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    true = train_on_reward(None, ecfg, sb3)
-    times["true"] = time.perf_counter() - t0
-    rows["true reward"] = evaluate(true, ecfg, episodes=20, seed=1000)["env_return"]["mean"]
-    return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "expert": ev["expert"], "random": ev["random"],
-            "returns": rows, "normalised": {k: norm(v, ev["random"], ev["expert"]) for k, v in rows.items()}, "wall_s": times}
+            reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 0), policy_steps=cfg.get("policy_steps", 20_000),
+                                             policy_algo=cfg["algo"], workers=args.workers, cache_dir=str(out / "cache")))
+        trained(reward, algo, time.perf_counter() - t0)
+    rows["bc"] = []
+    for s in seeds:
+        t0 = time.perf_counter()
+        rows["bc"].append(evaluate(train_bc(d, BCConfig(seed=s)), ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"])
+        times.setdefault("bc", []).append(time.perf_counter() - t0)
+    trained(None, "true reward", 0.0)
+    normalised = {k: [norm(v, ev["random"], ev["expert"]) for v in vs] for k, vs in rows.items()}
+    return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "rounds": cfg.get("rounds", 0), "demos": args.demos,
+            "seeds": seeds, "episodes": args.episodes, "expert": ev["expert"], "random": ev["random"], "returns": rows,
+            "normalised": normalised, "normalised_mean": {k: float(np.mean(v)) for k, v in normalised.items()},
+            "wall_s": {k: float(np.mean(v)) for k, v in times.items()}}
 
 
 class _Spec:
@@ -139,6 +157,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--envs", nargs="+", default=list(SETTINGS))
     ap.add_argument("--demos", type=int, default=20)
+    ap.add_argument("--seeds", type=int, default=3, help="SB3 (and BC) seeds per row: the table gives the mean and range")
+    ap.add_argument("--episodes", type=int, default=20, help="held-out episodes per evaluation (seeds 1000..)")
+    ap.add_argument("--workers", type=int, default=2, help="rollout worker processes of the learner")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench-any-env"))
     args = ap.parse_args(argv)
     results = []
@@ -147,15 +168,26 @@ def main(argv=None) -> int:
             print(f"unknown env {env_id!r}; expected one of {list(SETTINGS)}", file=sys.stderr)
             return 2
         print(f"== {env_id}", flush=True)
-        results.append(run_env(env_id, args, args.out / env_id.replace("/", "_")))
+        env_out = args.out / env_id.replace("/", "_")
+        done = env_out / "result.json"
+        settings = {"settings": SETTINGS[env_id], "demos": args.demos, "seeds": args.seeds, "episodes": args.episodes}
+        if done.is_file() and json.loads(done.read_text()).get("run") == settings:
+            print(f"   finished earlier with the same settings: {done}", flush=True)
+            results.append(json.loads(done.read_text())["result"])
+            continue
+        results.append(run_env(env_id, args, env_out))
+        write_json_atomic(done, {"run": settings, "result": results[-1]})
         print(json.dumps(results[-1]), flush=True)
-    print("\n| env | SB3 | steps | MaxEnt | MMP | BC | SB3 on the true reward | learn + train (MaxEnt) |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print(f"\nnormalised return (agent - random) / (expert - random), mean [min, max] over {args.seeds} SB3/BC seeds;"
+          f" wall time: learn + one SB3 training")
+    print("| env | SB3 | steps | MaxEnt | MMP | BC | SB3 on the true reward | MaxEnt learn + train | MMP learn + train |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
         n = r["normalised"]
-        print(f"| {r['env']} | {r['algo']} | {r['steps']} | {n['maxent']:.2f} | {n['mmp']:.2f} | {n['bc']:.2f} | "
-              f"{n['true reward']:.2f} | {r['wall_s']['maxent']:.0f} s |")
-    (args.out / "results.json").write_text(json.dumps(results, indent=2))
+        cell = lambda k: f"{np.mean(n[k]):.2f} [{min(n[k]):.2f}, {max(n[k]):.2f}]"
+        print(f"| {r['env']} | {r['algo'].upper()} | {r['steps']:,} | {cell('maxent')} | {cell('mmp')} | {cell('bc')} | "
+              f"{cell('true reward')} | {r['wall_s']['maxent']:.0f} s | {r['wall_s']['mmp']:.0f} s |")
+    write_json_atomic(args.out / "results.json", results)
     return 0
 
 

@@ -152,3 +152,67 @@ def test_absorbing_valuation_makes_a_reward_offset_irrelevant_to_ending_early():
     assert survive - fall == pytest.approx(survive_neg - fall_neg)  # both paid for 60 steps
     plain_fall, plain_survive = returns(-5.0, "plain")
     assert plain_fall > plain_survive  # without it, ending early pays
+
+
+def test_state_only_features_drop_the_action_everywhere():
+    env = gym.make("CartPole-v1")
+    full = ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True)
+    state = ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True,
+                                      actions=False)
+    assert state.names == tuple(n for n in full.names if not n.startswith("action"))
+    o, a, o2 = np.array([0.1, -0.2, 0.03, 0.4]), 1, np.array([0.2, -0.1, 0.05, 0.3])
+    keep = [i for i, n in enumerate(full.names) if not n.startswith("action")]
+    np.testing.assert_array_equal(state(o, a, o2), full(o, a, o2)[keep])
+    np.testing.assert_array_equal(state.batch(o[None], np.array([a]), o2[None])[0], state(o, a, o2))
+    np.testing.assert_array_equal(state.absorbing(state(o, a, o2)), full.absorbing(full(o, a, o2))[keep])
+    from irl_gym.features import make_feature_map
+
+    assert make_feature_map(state.config()).names == state.names and "actions" not in full.config()
+
+
+def test_proposal_weights_make_maxent_blind_to_how_many_copies_a_proposal_draws():
+    """With ``candidate_weights="proposal"`` a proposal that draws the same trajectory three times weighs what it
+    weighs with one draw; with uniform weights the copies pull the fit towards themselves."""
+    from irl_gym.trajectory.learn import proposal_log_weights
+    from irl_gym.trajectory.rollout import Trajectory
+
+    def traj(phi, label):
+        return Trajectory(np.zeros(1), np.array([phi], float), np.zeros((1, 1)), False, proposal=label)
+
+    demo = np.array([[1.0, 0.0], [0.8, 0.3]])
+    near = [traj([0.9, 0.2], "perturbed"), traj([0.7, 0.1], "perturbed")]
+    far = [traj([0.0, 1.0], "random"), traj([0.2, 0.9], "random")]
+    once = [[near[i], far[i]] for i in range(2)]
+    thrice = [[near[i]] * 3 + [far[i]] for i in range(2)]
+
+    def nll(support, weighted, w):
+        from irl_gym.trajectory.maxent import maxent_nll, stack_candidates
+
+        lw = proposal_log_weights(support) if weighted else None
+        phi, lws = stack_candidates(demo, [np.stack([c.feature_sum for c in cs]) for cs in support], lw)
+        return maxent_nll(w, phi, lws, 1.0, 0.0)[:2]
+
+    for w in np.random.default_rng(0).normal(size=(5, 2)) * 3:
+        (f1, g1), (f3, g3) = nll(once, True, w), nll(thrice, True, w)
+        assert f1 == pytest.approx(f3) and np.allclose(g1, g3)
+        (u1, _), (u3, _) = nll(once, False, w), nll(thrice, False, w)
+        assert abs(u1 - u3) > 1e-3  # uniform weights: the copies do count
+
+
+def test_learn_config_refuses_unknown_candidate_weights():
+    with pytest.raises(ValueError, match="candidate_weights"):
+        LearnConfig(candidate_weights="balanced")
+
+
+def test_dqn_trains_on_a_learned_reward_of_a_discrete_observation_env(tmp_path):
+    """SB3's VecNormalize cannot replay Discrete observations off-policy; the reward is normalised without it."""
+    from irl_gym.sb3 import SB3Config, evaluate, train_on_reward
+    from irl_gym.tabular.env_learn import learn_tabular
+
+    kwargs = {"is_slippery": False}
+    path = record_demos("FrozenLake-v1", "random", episodes=3, seed=0, out=tmp_path / "fl", env_kwargs=kwargs)
+    reward, _ = learn_tabular(demos.load(path), gym.make("FrozenLake-v1", **kwargs))
+    ecfg = {"id": "FrozenLake-v1", "kwargs": kwargs}
+    model = train_on_reward(reward, ecfg, SB3Config(algo="dqn", steps=300, hyperparameters={"learning_starts": 50}))
+    assert model.num_timesteps == 300
+    assert evaluate(model, ecfg, episodes=2, seed=0)["n_episodes"] == 2

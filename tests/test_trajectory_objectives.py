@@ -38,7 +38,7 @@ def _synthetic(rng, n=40, k=30, d=4, beta=1.0):
 def test_maxent_gradient_matches_finite_differences():
     rng = np.random.default_rng(0)
     _, demo, cands = _synthetic(rng, n=5, k=6)
-    phi, lw = maxent._stack(demo, cands, None)
+    phi, lw = maxent.stack_candidates(demo, cands, None)
     w = rng.normal(size=4)
     _, g, _ = maxent.maxent_nll(w, phi, lw, beta=1.3, l2=0.2)
     eps = 1e-6

@@ -54,6 +54,7 @@ def learn(
     features: str = typer.Option("auto", help="Feature map to learn over: auto (highway: highway_style for demos recorded with the highway map, else the recorded one; other envs: the recorded one, else observation and action with squares and an absorbing indicator), recorded, a registered kind (e.g. highway_style) or a feature-map config as a JSON object."),
     crash: str = typer.Option("auto", help="Episodes that end early: auto (highway: infeasible; other envs: absorbing), infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the absorbing state to the horizon)."),
     policy_steps: int = typer.Option(20_000, min=1, help="Other envs: SB3 steps of each round's agent trained on the current reward (policy in the loop)."),
+    candidate_weights: str = typer.Option("uniform", help="maxent: importance weights of the candidates by how they were proposed: uniform (each counts once) or proposal (each proposal, e.g. perturbed replays, random actions, BC, a policy round, gets the same total weight)."),
     gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
@@ -82,7 +83,7 @@ def learn(
                           cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,
                           reward=reward.value, crash=None if crash == "auto" else crash, plan_demos=plan_demos,
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
-                          policy_candidates=tuple(str(a) for a in policy_candidates))
+                          policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     model, report = learn_reward(d, cfg, progress=True)

@@ -103,6 +103,10 @@ class ObservationActionFeatures:
         absorbing_indicator: add an ``absorbing`` feature, 0 on every step and 1 in the absorbing state after a
             terminal step (:meth:`absorbing`), so that a linear reward can value ending an episode (failing
             CartPole, reaching MountainCar's goal) on its own, apart from where it ended.
+        actions: include the action (default). ``False`` gives a state-only reward (of ``s'``, or of ``s`` with
+            ``use_next_obs=False``), as AIRL's disentangled reward is: a linear reward over one-hot actions is a
+            state-independent preference for some actions, which a handful of demos can fit by chance (a few
+            more right pushes than left in CartPole) and an agent then exploits.
 
     The spaces may also be given as minari-serialised JSON strings (that is how ``config()`` stores them).
 
@@ -117,7 +121,7 @@ class ObservationActionFeatures:
     kind = "observation_action"
 
     def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True,
-                 squares: bool = False, absorbing_indicator: bool = False):
+                 squares: bool = False, absorbing_indicator: bool = False, actions: bool = True):
         from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         if isinstance(observation_space, str):
@@ -129,7 +133,8 @@ class ObservationActionFeatures:
         self.use_next_obs = bool(use_next_obs)
         self.squares = bool(squares) and isinstance(observation_space, gym.spaces.Box)
         self.absorbing_indicator = bool(absorbing_indicator)
-        n_obs, n_act = _space_size(observation_space), _space_size(action_space)
+        self.actions = bool(actions)
+        n_obs, n_act = _space_size(observation_space), _space_size(action_space) if actions else 0
         self.names = tuple(f"obs[{i}]" for i in range(n_obs)) + tuple(f"action[{i}]" for i in range(n_act))
         if self.squares:
             self.names += tuple(f"obs[{i}]^2" for i in range(n_obs))
@@ -149,7 +154,8 @@ class ObservationActionFeatures:
             "observation_space": serialize_space(self.observation_space),
             "action_space": serialize_space(self.action_space),
             "use_next_obs": self.use_next_obs,
-        } | ({"squares": True} if self.squares else {}) | ({"absorbing_indicator": True} if self.absorbing_indicator else {})
+        } | ({"squares": True} if self.squares else {}) | ({"absorbing_indicator": True} if self.absorbing_indicator else {}) \
+            | ({} if self.actions else {"actions": False})
 
     def reset(self, env: gym.Env | None, obs: Any) -> None:
         return None
@@ -165,7 +171,7 @@ class ObservationActionFeatures:
     def __call__(self, obs: Any, action: Any, next_obs: Any, env: gym.Env | None = None) -> np.ndarray:
         o = next_obs if self.use_next_obs else obs
         x = self._encode(self.observation_space, o)
-        parts = [x, self._encode(self.action_space, action)]
+        parts = [x, self._encode(self.action_space, action)] if self.actions else [x]
         if self.squares:
             parts.append(x * x)
         if self.absorbing_indicator:
@@ -185,7 +191,7 @@ class ObservationActionFeatures:
         """Vectorised form: ``(N, ...)`` arrays in, ``(N, dim)`` out (used by vector reward wrappers)."""
         o = next_obs if self.use_next_obs else obs
         parts = []
-        for space, x in ((self.observation_space, o), (self.action_space, actions)):
+        for space, x in ((self.observation_space, o), (self.action_space, actions))[: 2 if self.actions else 1]:
             x = np.asarray(x)
             if isinstance(space, gym.spaces.Discrete):
                 parts.append(np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)])

@@ -26,6 +26,7 @@ ready for :class:`wrappers.LearnedReward`; with crashes infeasible it carries a 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import tempfile
@@ -46,6 +47,7 @@ from irl_gym.trajectory.rollout import Trajectory, cached_plan, cached_rollout
 
 ALGOS = ("maxent", "mmp")
 CRASH_MODES = ("infeasible", "absorbing")
+CANDIDATE_WEIGHTS = ("uniform", "proposal")
 
 
 @dataclass
@@ -92,6 +94,13 @@ class LearnConfig:
             (with ε-random actions) added to every demo's candidates; 0: none.
         policy_steps / policy_algo: for a domain without a planner, the SB3 steps and algorithm of each
             constraint-generation round's agent, trained on the current reward (policy in the loop).
+        candidate_weights: MaxEnt's importance weights of the candidates by how they were proposed.
+            ``"uniform"`` (default): every candidate counts once (the candidate set is the support).
+            ``"proposal"``: each proposal (perturbed replays, random actions, BC, each policy round, plans, each
+            highway controller family) weighs one trajectory in the normaliser, its ``n_m`` candidates ``1 / n_m``
+            each: the candidates of a proposal estimate what it proposes rather than add up, so a proposal that
+            draws many near-copies of the demo no longer outweighs one that draws few, different trajectories.
+            MMP has no normaliser and ignores it.
     """
 
     algo: str = "maxent"
@@ -119,6 +128,7 @@ class LearnConfig:
     bc_proposals: int = 4
     policy_steps: int = 20_000
     policy_algo: str = "ppo"
+    candidate_weights: str = "uniform"
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -132,6 +142,8 @@ class LearnConfig:
             raise ValueError(f"reward must be 'linear' or 'neural', got {self.reward!r}")
         if self.reward == "neural" and self.algo != "maxent":
             raise ValueError("the neural reward is learned with algo='maxent' (MMP's subgradient method is linear)")
+        if self.candidate_weights not in CANDIDATE_WEIGHTS:
+            raise ValueError(f"candidate_weights must be one of {CANDIDATE_WEIGHTS}, got {self.candidate_weights!r}")
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
         if self.candidates < 1:
@@ -255,6 +267,35 @@ def _check_policy_replays(cfg: LearnConfig, cands: list[list[Trajectory]], n_lib
                                    f"more than the observation)")
 
 
+def proposal_label(spec: dict) -> str:
+    """The proposal a candidate's controller spec belongs to (see ``LearnConfig.candidate_weights``)."""
+    kind = str(spec.get("kind", ""))
+    if kind == "policy":
+        return "bc" if "/bc-" in str(spec.get("agent", "")) or str(spec.get("agent", "")).startswith("bc-") else "policy"
+    return kind
+
+
+def _labelled(trajs: list[Trajectory], labels: list[str]) -> list[Trajectory]:
+    return [dataclasses.replace(t, proposal=lab) for t, lab in zip(trajs, labels)]
+
+
+def proposal_log_weights(support: list[list[Trajectory]]) -> list[np.ndarray]:
+    """Per demo, the log importance weights ``-log n_m`` of its candidates by proposal (see
+    ``LearnConfig.candidate_weights``): each proposal's ``n_m`` candidates together weigh one trajectory.
+
+    Example:
+        >>> t = lambda p: Trajectory(np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1)), False, proposal=p)
+        >>> np.exp(proposal_log_weights([[t("a"), t("a"), t("a"), t("b")]])[0]).round(3).tolist()
+        [0.333, 0.333, 0.333, 1.0]
+    """
+    out = []
+    for cs in support:
+        labels = [c.proposal for c in cs]
+        counts = {lab: labels.count(lab) for lab in set(labels)}
+        out.append(np.array([-np.log(counts[lab]) for lab in labels]))
+    return out
+
+
 def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Trajectory]], names: list[str], w,
          neural: NeuralReward | None, H: int) -> maxent.FitResult:
     """One fit of the cost over each demo's support (MaxEnt linear or neural, or MMP)."""
@@ -265,7 +306,8 @@ def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Traject
                                         [np.stack([c.features for c in cs]) if cs else np.zeros((0, H, len(names)))
                                          for cs in support], neural, beta=cfg.beta, seed=cfg.seed)
     if cfg.algo == "maxent":
-        return maxent.fit_maxent(demo_phi, cand_phi, beta=cfg.beta, l2=cfg.l2, w0=w)
+        lw = proposal_log_weights(support) if cfg.candidate_weights == "proposal" else None
+        return maxent.fit_maxent(demo_phi, cand_phi, beta=cfg.beta, l2=cfg.l2, w0=w, log_weights=lw)
     losses = [np.array([mmp.margin_loss(c.signature, r.signature) for c in cs]) for cs, r in zip(support, replays)]
     return mmp.fit_mmp(demo_phi, cand_phi, losses, lam=cfg.lam, alpha=cfg.alpha, schedule=cfg.schedule,
                        iterations=cfg.iterations, w0=w, margin_scale=cfg.margin_scale)
@@ -337,7 +379,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     signatures = _policy_drives(dom, cfg, demos, specs, env_cfg, H)
     trajs = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], workers=cfg.workers,
                          progress=progress, desc="candidates", unit="traj")
-    cands = _group(trajs, [len(ss) for ss in specs])
+    cands = _group(_labelled(trajs, [proposal_label(sp) for ss in specs for sp in ss]), [len(ss) for ss in specs])
     _check_policy_replays(cfg, cands, n_lib, signatures)
     policy_trajs = [[cs[n + k] for cs, n in zip(cands, n_lib)] for k in range(len(cfg.policy_candidates))]
     timings["rollouts_s"] = time.perf_counter() - t0
@@ -365,13 +407,14 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             plans = parallel_map(cached_plan, [(pj, cfg.cache_dir) for pj in plan_jobs], workers=cfg.workers,
                                  progress=progress, desc=f"plans round {rnd + 1}", unit="plan")
             for i, p in zip(planned, plans):
-                cands[i].append(p)
+                cands[i].append(dataclasses.replace(p, proposal="plan"))
         else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
                                            steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress)
             drives = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss],
                                   workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
+            drives = _labelled(drives, [f"policy round {rnd + 1}"] * len(drives))
             for cs, new in zip(cands, _group(drives, [len(ss) for ss in round_specs])):
                 cs.extend(new)
         timings["plans_s"] += time.perf_counter() - tp

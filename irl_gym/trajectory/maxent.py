@@ -51,7 +51,7 @@ def feature_scale(demo_phi: np.ndarray, cand_phi: list[np.ndarray]) -> np.ndarra
     return np.where(s > 1e-9, s, 1.0)
 
 
-def _stack(demo_phi: np.ndarray, cand_phi: list[np.ndarray], log_w: list[np.ndarray] | None):
+def stack_candidates(demo_phi: np.ndarray, cand_phi: list[np.ndarray], log_w: list[np.ndarray] | None):
     """Pad candidate sets to one (N, K+1, d) array with the demo at index 0 and a validity mask."""
     n, d = demo_phi.shape
     kmax = max(len(c) for c in cand_phi) if cand_phi else 0
@@ -106,7 +106,7 @@ def fit_maxent(
     if beta <= 0 or l2 < 0:
         raise ValueError(f"beta must be > 0 and l2 ≥ 0, got beta={beta}, l2={l2}")
     scale = feature_scale(demo_phi, cand_phi)
-    phi, lw = _stack(demo_phi / scale, [np.asarray(c) / scale for c in cand_phi], log_weights)
+    phi, lw = stack_candidates(demo_phi / scale, [np.asarray(c) / scale for c in cand_phi], log_weights)
     n = len(demo_phi)
     res = FitResult(cost_weights=None)
 
@@ -131,7 +131,7 @@ def fit_maxent(
 
 def log_likelihoods(cost_weights: np.ndarray, demo_phi: np.ndarray, cand_phi: list[np.ndarray], beta: float = 1.0) -> np.ndarray:
     """``(N,)`` log p(xi_D | w) of each demo among its candidates (held-out evaluation)."""
-    phi, lw = _stack(np.asarray(demo_phi, float), [np.asarray(c, float) for c in cand_phi], None)
+    phi, lw = stack_candidates(np.asarray(demo_phi, float), [np.asarray(c, float) for c in cand_phi], None)
     logits = -beta * phi @ np.asarray(cost_weights, float) + lw
     return logits[:, 0] - logsumexp(logits, axis=1)
 

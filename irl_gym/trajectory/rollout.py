@@ -26,7 +26,7 @@ import hashlib
 import json
 import os
 import pathlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -51,12 +51,15 @@ class Trajectory:
         signature: ``(H, k) int64`` the domain's state signature after each step (padded likewise; highway:
             ego lane index and target-speed index).
         terminated: the episode ended in a terminal state (crash) before the horizon.
+        proposal: what proposed it (``"perturbed"``, ``"random"``, ``"bc"``, ``"policy round 1"``, ``"plan"``, ...):
+            set by the learner, not stored in the cache; ``""`` when unknown.
     """
 
     actions: np.ndarray
     features: np.ndarray
     signature: np.ndarray
     terminated: bool
+    proposal: str = field(default="", compare=False)
 
     @property
     def feature_sum(self) -> np.ndarray:
