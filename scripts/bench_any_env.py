@@ -32,6 +32,7 @@ import numpy as np
 from irl_gym import demos as demos_mod
 from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
+from irl_gym.envs.experts import cartpole, mountaincar, pendulum
 from irl_gym.envspec import env_config, make_env
 from irl_gym.recording import record_demos
 from irl_gym.sb3 import SB3Config, evaluate, sb3_class, train_on_reward
@@ -41,32 +42,16 @@ from irl_gym.trajectory.learn import LearnConfig, learn
 
 SETTINGS = {
     "CartPole-v1": {"algo": "ppo", "steps": 60_000},
-    "MountainCar-v0": {"algo": "dqn", "steps": 100_000,
+    "MountainCar-v0": {"algo": "dqn", "steps": 100_000, "rounds": 1, "policy_steps": 30_000,
                        "hyper": {"learning_rate": 4e-3, "batch_size": 128, "buffer_size": 10_000, "learning_starts": 1000,
                                  "gamma": 0.98, "target_update_interval": 600, "train_freq": 16, "gradient_steps": 8,
                                  "exploration_fraction": 0.2, "exploration_final_eps": 0.07}},
     "Pendulum-v1": {"algo": "sac", "steps": 20_000},
-    "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}, "tabular": True},
+    "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}, "tabular": True,
+                      "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
+                                "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
     "LunarLander-v3": {"algo": "ppo", "steps": 300_000},
 }
-
-
-def cartpole(obs):
-    x, v, th, w = obs
-    return int(th + 0.5 * w + 0.01 * x + 0.1 * v > 0)
-
-
-def mountaincar(obs):
-    return 2 if obs[1] >= 0 else 0
-
-
-def pendulum(obs):
-    c, s, w = obs
-    th = np.arctan2(s, c)
-    if c > 0.85:  # near the top: PD on the angle
-        return np.clip([-(10 * th + 2 * w)], -2, 2).astype(np.float32)
-    energy = 0.5 * w * w + 15 * c  # 15 upright at rest; pump energy in the direction of motion
-    return np.clip([2.0 * (1 if w >= 0 else -1) if energy < 15 else -0.3 * w], -2, 2).astype(np.float32)
 
 
 def frozenlake_expert(env_kwargs):

@@ -3,9 +3,14 @@ envs FrozenLake, Taxi and CliffWalking have): the env becomes a :class:`~irl_gym
 episodes state/action paths, and MaxEnt or MMP learns a cost per state.
 
 The learned reward is a :class:`irl_gym.rewards.LinearReward` over
-:class:`irl_gym.features.ObservationActionFeatures` of the state an action is taken in (``use_next_obs=False``):
-weight ``-w_s`` on state ``s``'s one-hot entry, 0 on the actions, so :class:`wrappers.LearnedReward` pays in the
-real env what the MDP's planner was paid.
+:class:`irl_gym.features.ObservationActionFeatures` of the state an action leads to (``use_next_obs=True``):
+weight ``-w_s`` on state ``s``'s one-hot entry, 0 on the actions. :class:`wrappers.LearnedReward` then pays in the
+real env what the MDP's planner was paid, one step later: the MDP pays ``w`` of each state a path visits
+(the fixed start state included, which no policy changes) to the horizon, the env pays ``w`` of each state
+entered, and after a terminal step (FrozenLake's goal or a hole) its absorbing state repeats the terminal state's
+features, so the goal's and the holes' values are paid to the horizon as in the MDP, where those states absorb.
+With the state an action is taken in (``use_next_obs=False``) the absorbing state would repeat the state
+*before* the terminal one, and the goal's value would never be paid.
 """
 
 from __future__ import annotations
@@ -58,7 +63,7 @@ def learn_tabular(demos, env: gym.Env, *, algo: str = "maxent", horizon: int | N
     else:
         res = mmp(mdp, paths, MMPConfig())
         w, converged, iterations = res.cost_weights, True, len(res.history.get("objective", []))
-    phi = ObservationActionFeatures(env.observation_space, env.action_space, use_next_obs=False)
+    phi = ObservationActionFeatures(env.observation_space, env.action_space, use_next_obs=True)
     weights = np.concatenate([-np.asarray(w, dtype=np.float64), np.zeros(int(env.action_space.n))])
     reward = LinearReward(weights, phi.names, phi.config())
     report = {"algo": algo, "solver": "tabular", "n_states": mdp.n_states, "n_actions": mdp.n_actions,

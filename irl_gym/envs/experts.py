@@ -1,0 +1,39 @@
+"""Scripted experts for Gymnasium's classic-control envs: short rules that solve them, as policy specs.
+
+Each is a function of one observation to one action, so ``irl-gym record --policy irl_gym.envs.experts:cartpole``
+(or :func:`irl_gym.recording.record_demos`) records demonstrations with it, and the benchmarks compare learned
+rewards with them. Returns on 20 episodes from seed 1000 (``irl-gym evaluate irl_gym.envs.experts:NAME --env ENV``):
+CartPole-v1 500 (the time limit), MountainCar-v0 -117, Pendulum-v1 -155 (random actions: 23, -200, -1257).
+
+Example:
+    >>> import gymnasium as gym
+    >>> env = gym.make("CartPole-v1")
+    >>> obs, _ = env.reset(seed=0)
+    >>> cartpole(obs) in (0, 1)
+    True
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cartpole(obs) -> int:
+    """CartPole-v1: push the cart towards where the pole falls (angle and angular velocity, a little position)."""
+    x, v, th, w = (float(o) for o in obs)
+    return int(th + 0.5 * w + 0.01 * x + 0.1 * v > 0)
+
+
+def mountaincar(obs) -> int:
+    """MountainCar-v0: pump energy, pushing in the direction of motion (0: left, 2: right)."""
+    return 2 if float(obs[1]) >= 0 else 0
+
+
+def pendulum(obs) -> np.ndarray:
+    """Pendulum-v1: pump energy in the direction of motion up to the upright energy, then a PD rule near the top."""
+    c, s, w = (float(o) for o in obs)
+    th = np.arctan2(s, c)
+    if c > 0.85:  # near the top: PD on the angle
+        return np.clip([-(10 * th + 2 * w)], -2, 2).astype(np.float32)
+    energy = 0.5 * w * w + 15 * c  # 15 upright at rest
+    return np.clip([2.0 * (1 if w >= 0 else -1) if energy < 15 else -0.3 * w], -2, 2).astype(np.float32)
