@@ -24,11 +24,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from irl_gym.agents import write_agent
+from irl_gym.agents import load_agent, write_agent
 from irl_gym.envspec import horizon_of, make_env
 from irl_gym.episodes import run_episode
 from irl_gym.features import make_feature_map
-from irl_gym.rewards import RewardModel, load_reward
+from irl_gym.parallel import parallel_map
+from irl_gym.rewards import RewardModel, load_reward, reward_from_dict
 from wrappers import LearnedReward
 
 SB3_ALGOS = ("ppo", "a2c", "dqn", "sac", "td3")
@@ -227,3 +228,31 @@ def evaluate(policy: Any, env_config: dict, *, episodes: int = 10, seed: int = 1
     return {"n_episodes": episodes, "seeds": list(range(seed, seed + episodes)), "env_return": _summary(np.array(returns)),
             "episode_length": _summary(np.array(lengths, dtype=float)),
             "learned_return": _summary(np.array(learned)) if phi is not None else None}
+
+
+def evaluate_agent_spec(agent: str, env_config: dict, *, episodes: int = 10, seed: int = 100,
+                        reward: RewardModel | None = None, workers: int = 1, progress: bool = False) -> dict:
+    """:func:`evaluate` of an agent given by its spec (an agent directory, an SB3 ``.zip``, ``random``,
+    ``module:function``; see :func:`irl_gym.agents.load_agent`), one episode per job through
+    :func:`irl_gym.parallel.parallel_map` (``workers`` processes or Ray tasks, whichever backend is chosen): episode
+    ``k`` loads the agent seeded with ``seed + k`` and runs from reset seed ``seed + k``, so the numbers do not
+    depend on ``workers`` or the backend. Same result keys as :func:`evaluate`."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be ≥ 1, got {episodes}")
+    rd = reward.to_dict() if reward is not None else None
+    jobs = [(str(agent), env_config, seed + k, rd) for k in range(episodes)]
+    parts = parallel_map(_one_episode, jobs, workers=workers, progress=progress, desc="evaluate", unit="ep")
+    learned = [p["learned_return"]["per_episode"][0] for p in parts if p["learned_return"] is not None]
+    return {"n_episodes": episodes, "seeds": list(range(seed, seed + episodes)),
+            "env_return": _summary(np.array([p["env_return"]["per_episode"][0] for p in parts])),
+            "episode_length": _summary(np.array([p["episode_length"]["per_episode"][0] for p in parts], dtype=float)),
+            "learned_return": _summary(np.array(learned)) if len(learned) == episodes else None}
+
+
+def _one_episode(job: tuple) -> dict:
+    agent, env_config, seed, rd = job
+    probe = make_env(env_config)
+    policy = load_agent(agent, probe, seed=seed)
+    probe.close()
+    return evaluate(policy, env_config, episodes=1, seed=seed, reward=reward_from_dict(rd) if rd is not None else None)
+

@@ -32,7 +32,7 @@ DOMAINS = ("irl_gym.highway",)
 LEARNERS = ("irl_gym.tabular", "irl_gym.trajectory", "irl_gym.cioc", "irl_gym.bc")
 """Each learner is a module or package; none imports another."""
 
-LAZY_OK = ("stable_baselines3", "torch", "matplotlib", "imageio", "minari", "h5py", "highway_env", "scipy", "pandas",
+LAZY_OK = ("ray", "stable_baselines3", "torch", "matplotlib", "imageio", "minari", "h5py", "highway_env", "scipy", "pandas",
            "pygame")
 """Heavy dependencies a function may import where it uses them."""
 

@@ -233,7 +233,7 @@ def test_agents_trained_side_by_side_equal_those_trained_one_at_a_time(tmp_path)
         jobs = [(str(rpath), str(tmp_path / f"w{workers}" / f"s{s}"),
                  TrainConfig(steps=250, n_envs=1, env_config=tiny, seed=s, eval_every=0, checkpoint_every=0, net_arch=(16,)),
                  f"seed {s}") for s in (0, 1)]
-        train_stage("tailgating", jobs, cfg, progress=False, log=lambda m: None)
+        train_stage(jobs, cfg, progress=False, log=lambda m: None)
         params[workers] = [zipfile.ZipFile(tmp_path / f"w{workers}" / f"s{s}" / "model.zip").read("policy.pth") for s in (0, 1)]
     assert params[1] == params[2]
     assert params[1][0] != params[1][1]  # the seeds differ, so the comparison can fail

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import pathlib
 from enum import Enum
@@ -12,6 +13,7 @@ import typer
 from rich.console import Console
 
 from irl_gym.highway.domain import HIGHWAY
+from irl_gym.parallel import current_backend, set_backend
 from irl_gym.highway.experts import STYLES
 
 app = typer.Typer(
@@ -26,6 +28,29 @@ Style = Enum("Style", {s: s for s in STYLES}, type=str)
 """The expert styles (:data:`irl_gym.highway.experts.STYLES`)."""
 
 StyleOrAll = Enum("StyleOrAll", {s: s for s in (*STYLES, "all")}, type=str)
+
+
+class Backend(str, Enum):
+    local = "local"
+    ray = "ray"
+
+
+BACKEND_HELP = "Where parallel work runs: local worker processes or Ray tasks (default: $IRL_GYM_BACKEND, else local)."
+RAY_ADDRESS_HELP = "With --backend ray: the Ray cluster's address, e.g. 10.0.0.1:6379 (default: $RAY_ADDRESS, else a local Ray started for this command)."
+
+
+def use_backend(backend: Optional[Backend], ray_address: Optional[str]) -> None:
+    """Apply ``--backend`` / ``--ray-address`` to every parallel step of this command
+    (:func:`irl_gym.parallel.set_backend`); a mistake is one clear line (exit code 2)."""
+    try:
+        chosen = backend.value if backend is not None else current_backend()[0]
+    except ValueError as e:
+        raise typer.BadParameter(str(e), param_hint="--backend") from None
+    if ray_address is not None and chosen != "ray":
+        raise typer.BadParameter("--ray-address needs --backend ray (or IRL_GYM_BACKEND=ray)", param_hint="--ray-address")
+    if chosen == "ray" and importlib.util.find_spec("ray") is None:
+        raise typer.BadParameter("the ray backend needs Ray: pip install 'irl-gym[ray]'", param_hint="--backend")
+    set_backend(chosen, ray_address)
 
 
 def parse_json_option(value: Optional[str], name: str) -> Optional[dict]:

@@ -12,7 +12,7 @@ from rich.table import Table
 from irl_gym import agents as generic_agents
 from irl_gym import demos
 from irl_gym.bc import BCConfig, train_bc
-from irl_gym.cli.common import Style, app, console, is_highway_env, parse_json_option
+from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, Style, app, console, is_highway_env, parse_json_option, use_backend
 from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.highway.agents import observation_of, save_bc_agent
 from irl_gym.highway.cioc.learn import record_cioc_demos
@@ -39,9 +39,12 @@ def record(
     env_config: Optional[str] = typer.Option(None, help="highway-env config overrides: JSON object or JSON file."),
     video: Optional[pathlib.Path] = typer.Option(None, help="highway: write a GIF of the first episode here."),
     continuous: bool = typer.Option(False, "--continuous", help="highway: record continuous (acceleration, steering) sub-step scenes for --algo cioc instead of a Minari dataset."),
+    backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " highway: the episodes run in parallel; --env records in this process."),
+    ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
 ):
     """Record demonstrations into a Minari dataset: any Gymnasium env (--env, --policy or --manual), or the
     scripted highway-env style experts (--style)."""
+    use_backend(backend, ray_address)
     cfg = parse_json_option(env_config, "--env-config")
     if env is not None:
         kwargs = parse_json_option(env_kwargs, "--env-kwargs") or {}

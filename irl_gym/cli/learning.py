@@ -12,7 +12,7 @@ from rich.table import Table
 
 from irl_gym import demos
 from irl_gym.atomic import write_text_atomic
-from irl_gym.cli.common import app, console, is_highway_env, parse_json_option, sparkline
+from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, app, console, is_highway_env, parse_json_option, sparkline, use_backend
 from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.envspec import make_env
 from irl_gym.features import ObservationActionFeatures, make_feature_map
@@ -54,6 +54,8 @@ def learn(
     features: str = typer.Option("auto", help="Feature map to learn over: auto (highway: highway_style for demos recorded with the highway map, else the recorded one; other envs: the recorded one, else observation and action with squares and an absorbing indicator), recorded, a registered kind (e.g. highway_style) or a feature-map config as a JSON object."),
     crash: str = typer.Option("auto", help="Episodes that end early: auto (highway: infeasible; other envs: absorbing), infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the absorbing state to the horizon)."),
     policy_steps: int = typer.Option(20_000, min=1, help="Other envs: SB3 steps of each round's agent trained on the current reward (policy in the loop)."),
+    backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " Candidate rollouts and plans (--workers at a time); the candidate cache is read and written here."),
+    ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
     candidate_weights: str = typer.Option("uniform", help="maxent: importance weights of the candidates by how they were proposed: uniform (each counts once) or proposal (each proposal, e.g. perturbed replays, random actions, BC, a policy round, gets the same total weight)."),
     gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
@@ -61,6 +63,7 @@ def learn(
     """Learn a reward from demonstrations: trajectory-level MaxEnt or MMP over candidate sets (highway-env and any
     Gymnasium env that replays from its reset seed), exact tabular MaxEnt/MMP for envs with a finite model
     (FrozenLake, Taxi, CliffWalking), or CIOC on continuous highway scenes (`irl-gym record --continuous`)."""
+    use_backend(backend, ray_address)
     if algo == Algo.cioc:
         _learn_cioc(demos_dir, reward, out, gp_beta)
         return

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from irl_gym.cli.common import StyleOrAll, app, console, parse_json_option, reward_scale_option
+from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, StyleOrAll, app, console, parse_json_option, reward_scale_option, use_backend
 from irl_gym.highway.experts import STYLES
 from irl_gym.highway.pipeline import run as run_pipeline
 from irl_gym.highway.resume import StageMismatch
@@ -44,12 +44,15 @@ def run(
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: 0.25 for the default sizes; the reward's crash_reward (q = 1/2) with --quick and --full."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
+    backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " The SB3 agents train as tasks of N_ENVS CPUs each, rollouts, plans and evaluations as tasks of one; the report is written here."),
+    ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
     rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
 
     if quick and full:
         raise typer.BadParameter("choose one of --quick and --full")
+    use_backend(backend, ray_address)
     styles = STYLES if style == StyleOrAll.all else (style.value,)
     algos = ("maxent", "mmp") if algo == AlgoOrAll.all else (algo.value,)
     kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds)

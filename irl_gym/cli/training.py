@@ -10,13 +10,13 @@ from typing import Optional
 import typer
 
 from irl_gym import agents as generic_agents
-from irl_gym.cli.common import app, console, is_highway_env, parse_json_option, reward_scale_option
+from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, app, console, is_highway_env, parse_json_option, reward_scale_option, use_backend
 from irl_gym.envspec import env_config, make_env
 from irl_gym.highway.agents import evaluate_agent
 from irl_gym.highway.metrics import format_metrics_table, metrics_to_json
 from irl_gym.highway.training import TrainConfig, train_agent
 from irl_gym.rewards import load_reward
-from irl_gym.sb3 import SB3_ALGOS, SB3Config, evaluate, train_agent_dir
+from irl_gym.sb3 import SB3_ALGOS, SB3Config, evaluate_agent_spec, train_agent_dir
 
 RLAlgo = Enum("RLAlgo", {a: a for a in SB3_ALGOS}, type=str)
 
@@ -103,16 +103,21 @@ def evaluate_command(
     env_kwargs: Optional[str] = typer.Option(None, help="With --env: keyword arguments of gymnasium.make (JSON)."),
     env_config: Optional[str] = typer.Option(None, help="highway-env overrides on top of the agent's own config (e.g. a shifted traffic)."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON: n_episodes, env_return (mean, ci95, per_episode), learned_return, ..."),
+    workers: int = typer.Option(1, min=1, help="Other envs than highway: episodes evaluated in parallel (each loads the agent seeded with its reset seed, so the numbers do not depend on this)."),
+    backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP),
+    ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
 ):
     """The env's return (and the learned return, for an agent trained on a learned reward) over held-out seeds; for
     highway-env also the style metrics."""
+    use_backend(backend, ray_address)
     target = _generic_target(agent, env, env_kwargs)
     if target is not None:
         cfg, reward = target
         probe = make_env(cfg)
-        policy = generic_agents.load_agent(agent, probe, seed=seed)
+        generic_agents.load_agent(agent, probe, seed=seed)  # a spec that does not fit the env fails here, before any work
         probe.close()
-        res = evaluate(policy, cfg, episodes=episodes, seed=seed, reward=reward) | {"agent": agent, "env": cfg}
+        res = evaluate_agent_spec(agent, cfg, episodes=episodes, seed=seed, reward=reward, workers=workers,
+                                  progress=not as_json) | {"agent": agent, "env": cfg}
         if as_json:
             typer.echo(json.dumps(res, indent=2))
             return

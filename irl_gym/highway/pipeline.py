@@ -40,7 +40,7 @@ from irl_gym.highway.report_md import write_report
 from irl_gym.highway.resume import check_agent_reuse, check_work
 from irl_gym.highway.training import train_agent
 from irl_gym.highway.run_config import RunConfig, agent_dir, agent_label, learn_settings, rl_reward_scale, rl_seeds_of
-from irl_gym.parallel import parallel_map
+from irl_gym.parallel import current_backend, parallel_map
 from irl_gym.rewards import load_reward
 from irl_gym.trajectory.learn import learn
 from irl_gym.trajectory.rollout import default_cache_dir
@@ -82,8 +82,12 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     t_start = time.perf_counter()
     state = RunState()
     check_work(work, cfg)  # before any work: a resumed run reuses only stages made with its own settings
+    jobs = []
     for style in cfg.styles:
-        style_stage(style, cfg, work, state, progress=progress, log=log)
+        jobs += style_stage(style, cfg, work, state, progress=progress, log=log)
+    t0 = time.perf_counter()
+    train_stage(jobs, cfg, progress=progress, log=log)
+    state.tick("train", t0)
     configs = eval_configs(cfg)
     evaluate_stage(cfg, configs, state, progress=progress, log=log)
     if cfg.planner_agents:
@@ -104,8 +108,10 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     return results
 
 
-def style_stage(style: str, cfg: RunConfig, work: pathlib.Path, state: RunState, *, progress: bool, log) -> None:
-    """Record ``style``'s demos, learn a reward per algorithm, train the SB3 agents on it, clone the demos."""
+def style_stage(style: str, cfg: RunConfig, work: pathlib.Path, state: RunState, *, progress: bool, log) -> list[tuple]:
+    """Record ``style``'s demos, learn a reward per algorithm, clone the demos; returns the SB3 agents still to train
+    on the rewards (:func:`train_stage`'s jobs: all styles' agents train together, side by side where the cores or
+    the Ray cluster allow)."""
     state.agents[style] = {}
     t0 = time.perf_counter()
     ds = work / f"demos-{style}"
@@ -130,17 +136,15 @@ def style_stage(style: str, cfg: RunConfig, work: pathlib.Path, state: RunState,
                 if learned_now:  # checked up front against the old reward; a reward learned anew needs a new agent
                     check_agent_reuse(adir, cfg, reward, rpath, seed=rl_seed)
             else:
-                jobs.append((str(rpath), str(adir), train_config(cfg, rl_seed, d), f"{algo} reward, seed {rl_seed}"))
+                jobs.append((str(rpath), str(adir), train_config(cfg, rl_seed, d), f"{style} {algo} reward, seed {rl_seed}"))
             state.agents[style][label] = adir
-    t0 = time.perf_counter()
-    train_stage(style, jobs, cfg, progress=progress, log=log)
-    state.tick("train", t0)
     t0 = time.perf_counter()
     log(f"[{style}] behaviour cloning")
     if not (work / f"bc-{style}" / "agent.json").is_file():
         save_bc_agent(train_bc(d, BCConfig(seed=cfg.seed)), work / f"bc-{style}", cfg.env_config, observation_of(d))
     state.agents[style]["bc"] = work / f"bc-{style}"
     state.tick("bc", t0)
+    return jobs
 
 
 def agents_at_once(cfg: RunConfig) -> int:
@@ -151,20 +155,22 @@ def agents_at_once(cfg: RunConfig) -> int:
     return max(1, cfg.workers // max(cfg.train.n_envs, 1))
 
 
-def train_stage(style: str, jobs: list[tuple], cfg: RunConfig, *, progress: bool, log) -> None:
+def train_stage(jobs: list[tuple], cfg: RunConfig, *, progress: bool, log) -> None:
     """Train the SB3 agents of ``jobs`` (``(reward path, agent dir, TrainConfig, label)``), :func:`agents_at_once`
-    at a time. Each agent's result depends only on its own config and seed, not on which process trains it."""
+    at a time (with the Ray backend: as Ray tasks of ``n_envs`` CPUs each). Each agent's result depends only on its
+    own config and seed, not on which process trains it."""
     if not jobs:
         return
     at_once = min(agents_at_once(cfg), len(jobs))
     for *_, what in jobs:
-        log(f"[{style}] training {cfg.train.algo} on the {what} for {cfg.train.steps} steps")
-    if at_once == 1:
+        log(f"training {cfg.train.algo} on the {what} for {cfg.train.steps} steps")
+    if at_once == 1 and current_backend()[0] == "local":
         for rpath, adir, tc, _ in jobs:
             train_agent(rpath, adir, tc, progress=progress)
         return
-    log(f"[{style}] {len(jobs)} agents, {at_once} at a time")
-    parallel_map(_train_job, [j[:3] for j in jobs], workers=at_once, progress=progress, desc=f"train {style}", unit="agent")
+    log(f"{len(jobs)} agents, {at_once} at a time")
+    parallel_map(_train_job, [j[:3] for j in jobs], workers=at_once, progress=progress, desc="train", unit="agent",
+                 cpus=cfg.train.n_envs)
 
 
 def _train_job(job: tuple) -> str:

@@ -39,11 +39,10 @@ import numpy as np
 from irl_gym.demos import Demonstrations, DemonstrationError
 from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.features.base import make_feature_map
-from irl_gym.parallel import parallel_map
 from irl_gym.rewards import LinearReward, NeuralReward, RewardModel
 from irl_gym.trajectory import maxent, mmp
 from irl_gym.trajectory.domain import TrajectoryDomain, domain_for_env, resolve_domain
-from irl_gym.trajectory.rollout import Trajectory, cached_plan, cached_rollout
+from irl_gym.trajectory.rollout import Trajectory, cached_map
 
 ALGOS = ("maxent", "mmp")
 CRASH_MODES = ("infeasible", "absorbing")
@@ -356,15 +355,15 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     timings: dict[str, float] = {}
 
     def job(ep, controller):
-        return ({"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options,
-                 "controller": controller, "features": fmap, "horizon": H}, cfg.cache_dir)
+        return {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options,
+                "controller": controller, "features": fmap, "horizon": H}
 
     # 1. replay the demos
     t0 = time.perf_counter()
     if hasattr(dom, "check_replay"):
         dom.check_replay(demos, env_cfg)
-    replays = parallel_map(cached_rollout, [job(ep, {"kind": "actions", "actions": action_list(ep.actions)}) for ep in demos],
-                           workers=cfg.workers, progress=progress, desc="replay demos", unit="demo")
+    replays = cached_map("candidates", [job(ep, {"kind": "actions", "actions": action_list(ep.actions)}) for ep in demos],
+                         cfg.cache_dir, workers=cfg.workers, progress=progress, desc="replay demos", unit="demo")
     same_map = fmap == demos.feature_map_config and demos[0].features is not None
     diff = max(float(np.max(np.abs(r.features[: len(ep)] - ep.features))) for r, ep in zip(replays, demos)) if same_map else 0.0
     if diff > 1e-6:
@@ -377,8 +376,8 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         specs = [ss + [dict(e) for e in extra] for ss in specs]
     n_lib = [len(ss) for ss in specs]
     signatures = _policy_drives(dom, cfg, demos, specs, env_cfg, H)
-    trajs = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], workers=cfg.workers,
-                         progress=progress, desc="candidates", unit="traj")
+    trajs = cached_map("candidates", [job(ep, sp) for ep, ss in zip(demos, specs) for sp in ss], cfg.cache_dir,
+                       workers=cfg.workers, progress=progress, desc="candidates", unit="traj")
     cands = _group(_labelled(trajs, [proposal_label(sp) for ss in specs for sp in ss]), [len(ss) for ss in specs])
     _check_policy_replays(cfg, cands, n_lib, signatures)
     policy_trajs = [[cs[n + k] for cs, n in zip(cands, n_lib)] for k in range(len(cfg.policy_candidates))]
@@ -404,16 +403,16 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         tp = time.perf_counter()
         if getattr(dom, "has_planner", True):
             planned, plan_jobs = _plan_jobs(dom, cfg, demos, replays, rnd, env_cfg, fmap, H, w, neural, crash)
-            plans = parallel_map(cached_plan, [(pj, cfg.cache_dir) for pj in plan_jobs], workers=cfg.workers,
-                                 progress=progress, desc=f"plans round {rnd + 1}", unit="plan")
+            plans = cached_map("plans", plan_jobs, cfg.cache_dir, workers=cfg.workers, progress=progress,
+                               desc=f"plans round {rnd + 1}", unit="plan")
             for i, p in zip(planned, plans):
                 cands[i].append(dataclasses.replace(p, proposal="plan"))
         else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
                                            steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress)
-            drives = parallel_map(cached_rollout, [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss],
-                                  workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
+            drives = cached_map("candidates", [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss], cfg.cache_dir,
+                                workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
             drives = _labelled(drives, [f"policy round {rnd + 1}"] * len(drives))
             for cs, new in zip(cands, _group(drives, [len(ss) for ss in round_specs])):
                 cs.extend(new)

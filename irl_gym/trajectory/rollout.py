@@ -35,6 +35,7 @@ import numpy as np
 from irl_gym.atomic import save_npz_atomic
 from irl_gym.episodes import run_episode
 from irl_gym.features.base import absorbing_features, make_feature_map
+from irl_gym.parallel import parallel_map
 from irl_gym.trajectory.domain import TrajectoryDomain, resolve_domain
 
 CACHE_VERSION = 4  # 2: crashed candidates padded with absorbing-state features; 3: highway_style map settled; 4: domains
@@ -228,6 +229,33 @@ def cached_plan(job_and_dir: tuple[dict, str | None]) -> Trajectory:
     """:func:`plan` through the cache: a plan is fixed by its job (start state, cost weights, beam, margin),
     and a repeated ``learn`` makes the same fits, hence the same plan jobs."""
     return _cached(plan, "plans", *job_and_dir)
+
+
+def cached_map(kind: str, jobs: list[dict], cache_dir: str | None, **kw) -> list[Trajectory]:
+    """:func:`rollout` (``kind="candidates"``) or :func:`plan` (``"plans"``) of every job, through the on-disk cache,
+    with the jobs not in the cache run by :func:`irl_gym.parallel.parallel_map` (``kw``: its options). The cache is
+    read and written here, in the driver: workers need no shared disk (a Ray cluster's nodes), and a result
+    reaches the cache only whole (written atomically)."""
+    fn = {"candidates": rollout, "plans": plan}[kind]
+    if cache_dir is None:
+        return parallel_map(fn, jobs, **kw)
+    paths = [pathlib.Path(cache_dir) / kind / f"{job_key(j)}.npz" for j in jobs]
+    out: list[Trajectory | None] = [_load(p) for p in paths]
+    missing = [i for i, t in enumerate(out) if t is None]
+    for i, traj in zip(missing, parallel_map(fn, [jobs[i] for i in missing], **kw)):
+        save_npz_atomic(paths[i], traj.to_arrays())
+        out[i] = traj
+    return out  # type: ignore[return-value]
+
+
+def _load(path: pathlib.Path) -> Trajectory | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return Trajectory.from_arrays(z)
+    except Exception:  # a damaged entry is recomputed
+        return None
 
 
 def _cached(fn, kind: str, job: dict, cache_dir: str | None) -> Trajectory:
