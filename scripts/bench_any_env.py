@@ -32,11 +32,10 @@ import numpy as np
 from irl_gym import demos as demos_mod
 from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
-from irl_gym.envs.experts import cartpole, mountaincar, pendulum
+from irl_gym.envs.experts import cartpole, frozenlake_8x8, mountaincar, pendulum
 from irl_gym.envspec import env_config, make_env
 from irl_gym.recording import record_demos
 from irl_gym.sb3 import SB3Config, evaluate, sb3_class, train_on_reward
-from irl_gym.tabular import FiniteMDP, gymnasium_reward, hard_value_iteration
 from irl_gym.tabular.env_learn import learn_tabular
 from irl_gym.trajectory.learn import LearnConfig, learn
 
@@ -54,13 +53,6 @@ SETTINGS = {
 }
 
 
-def frozenlake_expert(env_kwargs):
-    env = gym.make("FrozenLake-v1", **env_kwargs)
-    mdp = FiniteMDP.from_gymnasium(env)
-    _, q, _ = hard_value_iteration(mdp, -gymnasium_reward(env))  # cost = -reward
-    return lambda obs: int(np.argmin(q[0, int(obs)]))
-
-
 def expert_for(env_id: str, cfg: dict, out: pathlib.Path):
     if env_id == "CartPole-v1":
         return cartpole
@@ -69,7 +61,7 @@ def expert_for(env_id: str, cfg: dict, out: pathlib.Path):
     if env_id == "Pendulum-v1":
         return pendulum
     if env_id == "FrozenLake-v1":
-        return frozenlake_expert(cfg.get("kwargs", {}))
+        return frozenlake_8x8  # SETTINGS: the 8x8 slippery map
     model = sb3_class("ppo")("MlpPolicy", make_env(env_config(env_id)), seed=0, verbose=0, device="cpu")
     model.learn(cfg["steps"] * 2)  # an SB3 expert on the true reward
     return lambda obs: model.predict(obs, deterministic=True)[0]

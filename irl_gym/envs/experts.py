@@ -3,7 +3,9 @@
 Each is a function of one observation to one action, so ``irl-gym record --policy irl_gym.envs.experts:cartpole``
 (or :func:`irl_gym.recording.record_demos`) records demonstrations with it, and the benchmarks compare learned
 rewards with them. Returns on 20 episodes from seed 1000 (``irl-gym evaluate irl_gym.envs.experts:NAME --env ENV``):
-CartPole-v1 500 (the time limit), MountainCar-v0 -117, Pendulum-v1 -155 (random actions: 23, -200, -1257).
+CartPole-v1 500 (the time limit), MountainCar-v0 -117, Pendulum-v1 -155 (random actions: 23, -200, -1257);
+:func:`frozenlake_8x8` (optimal, from the env's own table) reaches the goal in 59 % of FrozenLake-v1's slippery 8×8
+episodes (300 from seed 1000).
 
 Example:
     >>> import gymnasium as gym
@@ -15,7 +17,12 @@ Example:
 
 from __future__ import annotations
 
+from functools import lru_cache
+
+import gymnasium as gym
 import numpy as np
+
+from irl_gym.tabular import FiniteMDP, gymnasium_reward, hard_value_iteration
 
 
 def cartpole(obs) -> int:
@@ -37,3 +44,17 @@ def pendulum(obs) -> np.ndarray:
         return np.clip([-(10 * th + 2 * w)], -2, 2).astype(np.float32)
     energy = 0.5 * w * w + 15 * c  # 15 upright at rest
     return np.clip([2.0 * (1 if w >= 0 else -1) if energy < 15 else -0.3 * w], -2, 2).astype(np.float32)
+
+
+@lru_cache(maxsize=1)
+def _frozenlake_8x8_actions() -> tuple[int, ...]:
+    env = gym.make("FrozenLake-v1", map_name="8x8", is_slippery=True)
+    mdp = FiniteMDP.from_gymnasium(env)
+    _, q, _ = hard_value_iteration(mdp, -gymnasium_reward(env))  # cost = -reward
+    return tuple(int(a) for a in np.argmin(q[0], axis=1))
+
+
+def frozenlake_8x8(obs) -> int:
+    """FrozenLake-v1, ``map_name="8x8"``, slippery (the default map): the optimal action for the env's own reward,
+    by value iteration on its transition table to the time limit (computed once per process)."""
+    return _frozenlake_8x8_actions()[int(obs)]
