@@ -26,7 +26,6 @@ import shutil
 import sys
 import time
 
-import gymnasium as gym
 import numpy as np
 
 from irl_gym import demos as demos_mod
