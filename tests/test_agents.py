@@ -234,3 +234,24 @@ def test_agents_keep_the_observation_they_were_trained_on(tmp_path):
     with pytest.raises(ValueError, match=r"agent '.*bc' takes observations of shape \(7, 5\).*gives \(5, 5\)"):
         write_gif(load_policy(tmp_path / "bc"), 0, agent_env_config(tmp_path / "bc"), tmp_path / "bc.gif", name=str(tmp_path / "bc"))
     assert not (tmp_path / "bc.gif").exists()
+
+
+def test_overlapped_dqn_makes_sb3s_gradient_steps_while_the_envs_step(tmp_path, highway_reward):
+    """--overlap: the same SB3 DQN, the same number of gradient steps on the same schedule, made by the vec-env
+    wrapper while the subprocess envs step; refused where there is nothing to overlap."""
+    from stable_baselines3 import DQN
+
+    updates = {}
+    for overlap in (False, True):
+        cfg = TrainConfig(algo="dqn", steps=240, n_envs=2, env_config=TINY, eval_every=0, checkpoint_every=0, net_arch=(16,),
+                          hyperparameters={"learning_starts": 40}, overlap=overlap)
+        out = train_agent(highway_reward, tmp_path / f"o{overlap}", cfg, progress=False)
+        model = DQN.load(out / "model.zip", device="cpu")
+        updates[overlap] = model._n_updates
+        assert model.num_timesteps == 240 and read_agent(out).get("overlap", False) is overlap
+    # SB3's loop trains once per vec step after learning_starts; the overlapped one the same, plus the single
+    # gradient step SB3 makes after its one long rollout
+    assert updates[False] == (240 - 40) // 2 and updates[True] in (updates[False], updates[False] + 1)
+    with pytest.raises(ValueError, match="overlap"):
+        train_agent(highway_reward, tmp_path / "bad", TrainConfig(algo="dqn", steps=50, n_envs=1, env_config=TINY, eval_every=0,
+                                                                   checkpoint_every=0, overlap=True), progress=False)

@@ -37,6 +37,7 @@ def run(
     workers: int = typer.Option(2, min=1, help="Worker processes."),
     rl_steps: Optional[int] = typer.Option(None, min=1, help="Override the SB3 steps per agent (default 3e4; --quick 300, --full 5e4)."),
     rl_algo: Optional[RLAlgo] = typer.Option(None, help="Override the SB3 algorithm (default dqn)."),
+    rl_overlap: bool = typer.Option(False, "--rl-overlap", help="DQN on 2 or more envs per agent: run each gradient step while the envs step (see irl-gym train --overlap)."),
     n_envs: Optional[int] = typer.Option(None, min=1, help="Envs per SB3 agent (default 2; --quick 1). The run trains WORKERS // N_ENVS agents at a time: with --n-envs 1 and 2 workers, two agents train side by side, which gives more steps/s in all than one agent on two envs."),
     reward_scale: Optional[str] = typer.Option(None, help="The SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help). Default: huber for DQN (its Huber loss), 1 for PPO."),
     rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
@@ -62,6 +63,10 @@ def run(
         kw["rl_algo"] = rl_algo.value
     if n_envs is not None:
         kw["n_envs"] = n_envs
+    if rl_overlap:
+        if (rl_algo is not None and rl_algo.value != "dqn") or (n_envs is not None and n_envs < 2) or (quick and n_envs is None):
+            raise typer.BadParameter("--rl-overlap overlaps DQN's gradient steps with 2 or more envs per agent (--n-envs)", param_hint="--rl-overlap")
+        kw["rl_overlap"] = True
     if reward_scale is not None:
         kw["rl_reward_scale"] = reward_scale_option(reward_scale)
     if rl_hyperparameters is not None:

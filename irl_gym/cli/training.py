@@ -48,6 +48,7 @@ def train(
     reward_scale: Optional[str] = typer.Option(None, help="highway: factor on the agent's reward (crash value included): a positive number, or huber (DQN: keep every return within the quadratic zone of its Huber TD loss, so a crash risk lowers Q by its expected cost; see irl_gym.highway.crash.huber_reward_scale). Default: 1."),
     crash_risk: Optional[float] = typer.Option(None, help="highway, with --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), in place of the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway: highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
+    overlap: bool = typer.Option(False, "--overlap", help="highway DQN with --n-envs ≥ 2: run each gradient step while the envs step (more steps/s; each gradient step samples the buffer one transition earlier than SB3's own loop)."),
 ):
     """Train an unmodified SB3 agent on a learned reward: in the env the reward was learned in (any Gymnasium env,
     or highway-env), or in --env."""
@@ -64,6 +65,8 @@ def train(
         return
     if algo.value not in ("dqn", "ppo"):
         raise typer.BadParameter(f"highway-env agents are dqn or ppo, got {algo.value}", param_hint="--algo")
+    if overlap and (algo.value != "dqn" or n_envs < 2):
+        raise typer.BadParameter("--overlap overlaps DQN's gradient steps with --n-envs ≥ 2 envs", param_hint="--overlap")
     cfg = parse_json_option(env_config, "--env-config")
     if cfg is None:
         report = reward_file.with_suffix(".json")
@@ -72,7 +75,7 @@ def train(
     path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
                                                      terminal=terminal, eval_every=eval_every, demos=demos,
                                                      crash_risk=crash_risk, reward_scale=reward_scale_option(reward_scale),
-                                                     hyperparameters=hyper),
+                                                     hyperparameters=hyper, overlap=overlap),
                        progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 

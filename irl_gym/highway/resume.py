@@ -105,8 +105,8 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     hyper = rollout_per_env(tc.algo, sb3_hyperparameters(tc.algo, tc.hyperparameters), tc.n_envs)
     expected = {"algo": tc.algo, "steps": tc.steps, "n_envs": tc.n_envs, "seed": cfg.seed if seed is None else seed,
                 "env_config": _traffic(cfg.env_config), "observation": canonical_observation(observation_config(cfg.env_config)),
-                "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": tc.crash_risk}
-    recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")),
+                "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": tc.crash_risk, "overlap": tc.overlap}
+    recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")), overlap=rec.get("overlap", False),
                     observation=canonical_observation(agent_observation(rec)))
     if tc.crash_risk is not None:  # how the crash risk set the crash value
         expected["crash_rule"] = CRASH_RULE

@@ -119,6 +119,12 @@ class TrainConfig:
         hyperparameters: overrides of the SB3 algorithm's keyword arguments (``DQN_DEFAULTS`` / ``PPO_DEFAULTS``),
             e.g. ``{"gamma": 0.95}``; the discount also sets the terminal valuation and ``reward_scale="huber"``.
             Unknown names are refused. ``None`` (default): the defaults.
+        overlap: DQN on ``n_envs`` > 1 subprocess envs: run each gradient step while the envs step (the learner
+            would otherwise wait for the envs, and the envs for the learner). The gradient step of vec-step ``t`` then
+            samples the replay buffer before transition ``t`` is added rather than after: the same number of gradient
+            steps on the same schedule (``train_freq``, ``learning_starts``), each one transition behind SB3's own
+            loop. The SB3 ``DQN`` is unmodified (:class:`OverlappedTraining`, a vec-env wrapper, makes the calls).
+            ``False`` (default): SB3's own loop.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -142,6 +148,7 @@ class TrainConfig:
     reward_scale: float | str | None = None
     torch_threads: int | None = 1
     hyperparameters: dict | None = None
+    overlap: bool = False
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -192,12 +199,20 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         trans = dict(trans, rewards=trans["rewards"] * scale)
     fns = [make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
+    overlapped = None
+    if cfg.overlap:
+        if cfg.algo != "dqn" or cfg.n_envs < 2:
+            raise ValueError(f"overlap runs DQN's gradient steps while n_envs ≥ 2 subprocess envs step; got algo={cfg.algo!r}, "
+                             f"n_envs={cfg.n_envs}")
+        venv = overlapped = OverlappedTraining(venv)
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
     cls = DQN if cfg.algo == "dqn" else PPO
     hyper = rollout_per_env(cfg.algo, hyper, cfg.n_envs)
     model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=list(cfg.net_arch)), seed=cfg.seed, verbose=0,
                 tensorboard_log=str(out / "tb"), device="cpu", **hyper)
+    if overlapped is not None:
+        overlapped.attach(model, cfg.steps)
     n_demo = 0
     if trans is not None:
         n_demo = prefill_replay_buffer(model, trans)
@@ -225,10 +240,52 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         "kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env_config": cfg.env_config,
         "observation": observation_config(cfg.env_config), "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
         "terminal": terminal, "hyperparameters": hyper,
-        "net_arch": list(cfg.net_arch),
+        "net_arch": list(cfg.net_arch), **({"overlap": True} if cfg.overlap else {}),
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
+
+
+def overlapped_training_class():
+    """:class:`OverlappedTraining`'s class, built on SB3's ``VecEnvWrapper`` (imported when first needed)."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper  # lazy: heavy dependency, imported where used
+
+    class _Overlapped(VecEnvWrapper):
+        def __init__(self, venv):
+            super().__init__(venv)
+            self.model, self.every, self.vec_steps = None, 1, 0
+
+        def attach(self, model, total_steps: int) -> None:
+            from stable_baselines3.common.type_aliases import TrainFreq, TrainFrequencyUnit  # lazy: heavy dependency, imported where used
+
+            if model.train_freq.unit != TrainFrequencyUnit.STEP:
+                raise ValueError("overlap needs DQN's train_freq in steps")
+            self.model, self.every = model, int(model.train_freq.frequency)
+            # SB3's own loop then collects the whole run in one rollout (its one gradient step after it is the only
+            # one it makes); the gradient steps are made here, on train_freq's schedule.
+            model.train_freq = TrainFreq(-(-int(total_steps) // self.num_envs), TrainFrequencyUnit.STEP)
+
+        def reset(self):
+            return self.venv.reset()
+
+        def step_async(self, actions):
+            self.venv.step_async(actions)  # the envs step in their processes ...
+            m = self.model
+            self.vec_steps += 1
+            if (m is not None and self.vec_steps % self.every == 0 and m.num_timesteps > m.learning_starts
+                    and m.replay_buffer.size() > 0 and m.gradient_steps > 0):
+                m.train(gradient_steps=m.gradient_steps, batch_size=m.batch_size)  # ... while the learner trains
+
+        def step_wait(self):
+            return self.venv.step_wait()
+
+    return _Overlapped
+
+
+def OverlappedTraining(venv):  # noqa: N802 (a class factory: SB3 is imported only when it is used)
+    """Wrap a ``SubprocVecEnv`` so that a DQN's gradient steps run while its envs step (see ``TrainConfig.overlap``);
+    call ``.attach(model, total_steps)`` once the model is built."""
+    return overlapped_training_class()(venv)
 
 
 def rollout_per_env(algo: str, hyper: dict[str, Any], n_envs: int) -> dict[str, Any]:
