@@ -4,7 +4,8 @@
 
 Trains DQN (highway-env's reference hyper-parameters, ``irl_gym.highway.training.DQN_DEFAULTS``) on a fixed linear
 reward through :func:`irl_gym.highway.training.train_agent` (what ``irl-gym train`` runs) for the same number of steps
-with 1 env (``DummyVecEnv``) and 2 envs (``SubprocVecEnv``), alternating within each repeat, and prints a table
+with 1 env (``DummyVecEnv``), 2 envs (``SubprocVecEnv``) and, for DQN, 2 envs with ``--overlap`` (the gradient
+steps run while the envs step), alternating within each repeat, and prints a table
 of steps/s and the ratio to 1 env. ``learn`` is timed on its own (``steady`` column: the vec env and its
 worker processes already started, as in a long run) and so is the whole ``train_agent`` call (``total``:
 process start-up, model construction and saving included). The envs are irl-gym's default, i.e. with the
@@ -147,20 +148,22 @@ def main() -> None:
     rpath = LinearReward(w, names, HighwayFeatures().config()).save(os.path.join(tmp, "r.npz"))
     par_before = parallelism()
     costs = component_costs(rpath)
-    rows = [("1 env", 1, False), ("2 envs", 2, False)] + ([("1 env, stock highway-env", 1, True)] if args.stock else [])
+    rows = [("1 env", 1, False, False), ("2 envs", 2, False, False)] \
+        + ([("2 envs, --overlap", 2, False, True)] if args.algo == "dqn" else []) \
+        + ([("1 env, stock highway-env", 1, True, False)] if args.stock else [])
     steady: dict[str, list[float]] = {r[0]: [] for r in rows}
     total: dict[str, list[float]] = {r[0]: [] for r in rows}
     for rep in range(args.repeats):
-        for label, n, stock in rows if rep % 2 == 0 else rows[::-1]:
+        for label, n, stock, overlap in rows if rep % 2 == 0 else rows[::-1]:
             spent: list[float] = []
-            cfg = TrainConfig(algo=args.algo, steps=args.steps, n_envs=n, eval_every=0, checkpoint_every=0)
+            cfg = TrainConfig(algo=args.algo, steps=args.steps, n_envs=n, eval_every=0, checkpoint_every=0, overlap=overlap)
             t0 = time.perf_counter()
             with timed_learn(spent):
                 if stock:
                     with stock_env():
                         train_agent(rpath, os.path.join(tmp, f"a{n}-{rep}-s"), cfg, progress=False)
                 else:
-                    train_agent(rpath, os.path.join(tmp, f"a{n}-{rep}"), cfg, progress=False)
+                    train_agent(rpath, os.path.join(tmp, f"a{n}-{rep}-{overlap}"), cfg, progress=False)
             total[label].append(args.steps / (time.perf_counter() - t0))
             steady[label].append(args.steps / sum(spent))
     par_after = parallelism()
