@@ -216,3 +216,24 @@ def test_dqn_trains_on_a_learned_reward_of_a_discrete_observation_env(tmp_path):
     model = train_on_reward(reward, ecfg, SB3Config(algo="dqn", steps=300, hyperparameters={"learning_starts": 50}))
     assert model.num_timesteps == 300
     assert evaluate(model, ecfg, episodes=2, seed=0)["n_episodes"] == 2
+
+
+def test_evaluation_numbers_do_not_depend_on_the_workers():
+    from irl_gym.sb3 import evaluate_agent_spec
+
+    cfg = {"id": "CartPole-v1", "kwargs": {}}
+    one = evaluate_agent_spec("random", cfg, episodes=4, seed=7, workers=1)
+    two = evaluate_agent_spec("random", cfg, episodes=4, seed=7, workers=2)
+    assert one["env_return"]["per_episode"] == two["env_return"]["per_episode"]
+    assert one["seeds"] == [7, 8, 9, 10] and len(set(one["env_return"]["per_episode"])) > 1  # the episodes differ
+
+
+def test_shipped_experts_solve_their_envs():
+    from irl_gym.envs import experts
+    from irl_gym.sb3 import evaluate
+
+    assert evaluate(experts.cartpole, {"id": "CartPole-v1", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] == 500
+    assert evaluate(experts.mountaincar, {"id": "MountainCar-v0", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] > -150
+    assert evaluate(experts.pendulum, {"id": "Pendulum-v1", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] > -300
+    fl = {"id": "FrozenLake-v1", "kwargs": {"map_name": "8x8", "is_slippery": True}}
+    assert evaluate(experts.frozenlake_8x8, fl, episodes=60, seed=1000)["env_return"]["mean"] > 0.4  # random: about 0
