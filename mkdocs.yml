@@ -87,6 +87,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - How the code is laid out: architecture.md
+  - Scaling out on Ray: scaling.md
   - Algorithms:
       - algorithms/index.md
       - MaxEnt and MCE IRL (tabular): algorithms/maxent-tabular.md
@@ -99,6 +100,9 @@ nav:
   - Domains:
       - Highway driving styles: domains/highway.md
       - Any Gymnasium env: domains/gymnasium.md
+      - Classic control: domains/classic-control.md
+      - Toy text (exact tabular): domains/toy-text.md
+      - Box2D: domains/box2d.md
   - Experiments:
       - experiments/index.md
       - The 10⁵-step flagship run: experiments/flagship-1e5.md
