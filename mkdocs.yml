@@ -105,6 +105,7 @@ nav:
       - Box2D: domains/box2d.md
   - Experiments:
       - experiments/index.md
+      - The flagship across three SB3 seeds: experiments/flagship-seeds.md
       - The 10⁵-step flagship run: experiments/flagship-1e5.md
       - Seed variance: experiments/seed-variance.md
       - The evasive agent: experiments/evasive.md
