@@ -262,12 +262,9 @@ def _cached(fn, kind: str, job: dict, cache_dir: str | None) -> Trajectory:
     if cache_dir is None:
         return fn(job)
     path = pathlib.Path(cache_dir) / kind / f"{job_key(job)}.npz"
-    if path.is_file():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return Trajectory.from_arrays(z)
-        except Exception:  # a damaged entry is recomputed
-            pass
+    cached = _load(path)
+    if cached is not None:
+        return cached
     traj = fn(job)
     save_npz_atomic(path, traj.to_arrays())
     return traj
