@@ -181,13 +181,27 @@ def train_agent_dir(reward_file: str | os.PathLike, out: str | os.PathLike, env_
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)
     model = train_on_reward(reward, env_config, cfg, progress=progress, tensorboard_log=str(out / "tb"))
+    return save_sb3_agent(model, out, env_config, algo=cfg.algo, reward_file=reward_file,
+                          meta={k: v for k, v in asdict(cfg).items() if k != "algo"})
+
+
+def save_sb3_agent(model: Any, out: str | os.PathLike, env_config: dict, *, algo: str, reward_file: str | os.PathLike | None = None,
+                   meta: dict | None = None) -> pathlib.Path:
+    """Write an SB3 model as an agent directory ``out``: ``model.zip`` (written to a temporary name, then renamed),
+    ``reward.npz`` (a copy of ``reward_file``, the reward it was trained on, when there is one) and ``agent.json``
+    (``kind "sb3"``, ``algo``, the env config, and ``meta``, e.g. the training options). ``irl-gym evaluate`` and
+    :func:`irl_gym.agents.load_agent` open it. Returns ``out``."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
     tmp = out / ".model.zip.tmp.zip"
     model.save(tmp)
     os.replace(tmp, out / "model.zip")
-    if pathlib.Path(reward_file).resolve() != (out / "reward.npz").resolve():
-        shutil.copyfile(reward_file, out / "reward.npz")
-    write_agent(out, {"kind": "sb3", "algo": cfg.algo, "model": "model.zip", "reward": "reward.npz", "env": env_config}
-                | {k: v for k, v in asdict(cfg).items() if k != "algo"})
+    desc = {"kind": "sb3", "algo": algo, "model": "model.zip", "env": env_config}
+    if reward_file is not None:
+        if pathlib.Path(reward_file).resolve() != (out / "reward.npz").resolve():
+            shutil.copyfile(reward_file, out / "reward.npz")
+        desc["reward"] = "reward.npz"
+    write_agent(out, desc | dict(meta or {}))
     return out
 
 

@@ -25,11 +25,13 @@ GENERIC = (
     "irl_gym.features", "irl_gym.tabular", "irl_gym.trajectory.learn", "irl_gym.trajectory.rollout", "irl_gym.cioc",
     "irl_gym.bc", "irl_gym.adaptation", "irl_gym.transfer", "irl_gym.parallel", "irl_gym.episodes", "irl_gym.atomic",
     "irl_gym.plugins", "irl_gym.envs", "irl_gym.envspec", "irl_gym.policies", "irl_gym.agents", "irl_gym.sb3", "irl_gym.gym_domain",
+    "irl_gym.adversarial", "irl_gym.bc.dagger", "irl_gym.sqil", "irl_gym.preferences",
 )
 """Modules that must import with highway-env missing (and, but for ``wrappers.sb3``, without SB3)."""
 
 DOMAINS = ("irl_gym.highway",)
-LEARNERS = ("irl_gym.tabular", "irl_gym.trajectory", "irl_gym.cioc", "irl_gym.bc")
+LEARNERS = ("irl_gym.tabular", "irl_gym.trajectory", "irl_gym.cioc", "irl_gym.bc", "irl_gym.adversarial", "irl_gym.sqil",
+            "irl_gym.preferences")
 """Each learner is a module or package; none imports another."""
 
 LAZY_OK = ("ray", "stable_baselines3", "torch", "matplotlib", "imageio", "minari", "h5py", "highway_env", "scipy", "pandas",

@@ -3,7 +3,7 @@ and run the highway main job.
 
 Each command is a thin layer over the library: it parses and validates options, then calls one library function.
 Run ``irl-gym COMMAND --help`` for the options of each. The commands live in :mod:`irl_gym.cli.data` (record,
-inspect, metrics, bc), :mod:`irl_gym.cli.learning` (learn), :mod:`irl_gym.cli.training` (train, evaluate) and
+inspect, metrics, bc), :mod:`irl_gym.cli.learning` (learn), :mod:`irl_gym.cli.imitating` (imitate; learn --algo airl / preferences), :mod:`irl_gym.cli.training` (train, evaluate) and
 :mod:`irl_gym.cli.pipeline` (run).
 """
 
@@ -14,7 +14,7 @@ import sys
 
 import typer
 
-from irl_gym.cli import data, learning, pipeline, training  # noqa: F401  (registers the commands)
+from irl_gym.cli import data, imitating, learning, pipeline, training  # noqa: F401  (registers the commands)
 from irl_gym.cli.common import app
 
 USER_ERRORS = (FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError, ValueError)

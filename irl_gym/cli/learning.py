@@ -12,6 +12,7 @@ from rich.table import Table
 
 from irl_gym import demos
 from irl_gym.atomic import write_text_atomic
+from irl_gym.cli.imitating import RLChoice, learn_airl, learn_prefs
 from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, app, console, is_highway_env, parse_json_option, sparkline, use_backend
 from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.envspec import make_env
@@ -28,6 +29,8 @@ class Algo(str, Enum):
     maxent = "maxent"
     mmp = "mmp"
     cioc = "cioc"
+    airl = "airl"
+    preferences = "preferences"
 
 
 class RewardKind(str, Enum):
@@ -39,7 +42,7 @@ class RewardKind(str, Enum):
 @app.command()
 def learn(
     demos_dir: pathlib.Path = typer.Argument(..., help="Demonstrations (a Minari dataset, e.g. from irl-gym record)."),
-    algo: Algo = typer.Option(Algo.maxent, help="maxent (MaxEnt IRL) or mmp (Maximum Margin Planning); cioc for continuous highway scenes."),
+    algo: Algo = typer.Option(Algo.maxent, help="maxent (MaxEnt IRL) or mmp (Maximum Margin Planning); cioc for continuous highway scenes; airl (adversarial IRL: a state-only reward and its SB3 generator) or preferences (a reward net from pairwise preferences over trajectory fragments, the env's reward as the synthetic oracle or --preferences labels)."),
     out: pathlib.Path = typer.Option(..., help="Reward file to write (.npz); a .json report is written beside it."),
     candidates: int = typer.Option(32, min=1, help="Proposal trajectories per demo."),
     workers: int = typer.Option(1, min=1, help="Worker processes for candidate rollouts and plans."),
@@ -58,12 +61,28 @@ def learn(
     ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
     candidate_weights: str = typer.Option("uniform", help="maxent: importance weights of the candidates by how they were proposed: uniform (each counts once) or proposal (each proposal, e.g. perturbed replays, random actions, BC, a policy round, gets the same total weight)."),
     gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
+    steps: Optional[int] = typer.Option(None, min=1, help="airl, preferences: SB3 env steps of the generator / the agent trained in the loop (default 100000)."),
+    rl_algo: RLChoice = typer.Option(RLChoice.auto, help="airl, preferences: the SB3 agent (auto: ppo for Discrete actions, sac for Box)."),
+    n_envs: Optional[int] = typer.Option(None, min=1, help="airl, preferences: the agent's parallel envs (default 8 for ppo, 1 for sac)."),
+    hyperparameters: Optional[str] = typer.Option(None, help='airl, preferences: SB3 keyword arguments of the agent over the defaults, JSON object or file.'),
+    policy_out: Optional[pathlib.Path] = typer.Option(None, help="airl, preferences: also write the SB3 agent trained with the reward (the generator) as an agent directory here."),
+    comparisons: Optional[int] = typer.Option(None, min=1, help="preferences: synthetic oracle queries in total (default 200)."),
+    preferences: Optional[pathlib.Path] = typer.Option(None, help="preferences: labelled fragment pairs (a .npz in the preferences file format, e.g. from people) to learn from beside the oracle's."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
     """Learn a reward from demonstrations: trajectory-level MaxEnt or MMP over candidate sets (highway-env and any
     Gymnasium env that replays from its reset seed), exact tabular MaxEnt/MMP for envs with a finite model
     (FrozenLake, Taxi, CliffWalking), or CIOC on continuous highway scenes (`irl-gym record --continuous`)."""
     use_backend(backend, ray_address)
+    if algo in (Algo.airl, Algo.preferences):
+        common = dict(steps=steps, rl_algo=rl_algo.value, n_envs=n_envs, hyperparameters=hyperparameters, seed=seed)
+        if algo == Algo.airl:
+            if preferences is not None or comparisons is not None:
+                raise typer.BadParameter("--preferences and --comparisons are the preference learner's (--algo preferences)", param_hint="--algo")
+            learn_airl(demos_dir, out, policy_out, **common)
+        else:
+            learn_prefs(demos_dir, out, policy_out, comparisons=comparisons, preferences=preferences, **common)
+        return
     if algo == Algo.cioc:
         _learn_cioc(demos_dir, reward, out, gp_beta)
         return

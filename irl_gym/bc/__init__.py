@@ -170,13 +170,32 @@ def _tensors(policy: BCPolicy, d: Demonstrations) -> tuple[torch.Tensor, torch.T
     return x, y
 
 
-def train_bc(demonstrations: Demonstrations, config: BCConfig | None = None, *, progress: bool = False) -> BCPolicy:
+def _check_init(init: BCPolicy, fresh: BCPolicy) -> None:
+    """Refuse a warm start from a policy of other spaces or another architecture than the one being trained."""
+    from minari.serialization import serialize_space  # lazy: heavy dependency, imported where used
+
+    for name in ("observation_space", "action_space"):
+        if serialize_space(getattr(init, name)) != serialize_space(getattr(fresh, name)):
+            raise DemonstrationError(f"init: the warm-start policy's {name} {getattr(init, name)} is not the "
+                                     f"dataset's {getattr(fresh, name)}")
+    if init.hidden != fresh.hidden:
+        raise DemonstrationError(f"init: the warm-start policy has hidden sizes {init.hidden}, the config {fresh.hidden}")
+
+
+def train_bc(demonstrations: Demonstrations, config: BCConfig | None = None, *, progress: bool = False,
+             init: BCPolicy | None = None) -> BCPolicy:
     """Fit a behaviour-cloning policy; returns the policy with the best held-out loss.
 
     Args:
         demonstrations: any loaded Minari dataset with Box/Discrete spaces.
         config: hyper-parameters (defaults: :class:`BCConfig`).
         progress: show a progress bar over epochs.
+        init: warm start: begin from a copy of this policy's weights and keep its input standardisation
+            (``init`` itself is not modified); it must have the dataset's spaces and ``config.hidden``.
+            ``None`` (default): a fresh initialisation and standardisation from the training split.
+
+    Raises:
+        DemonstrationError: no spaces or no episodes, or an ``init`` of other spaces or hidden sizes.
     """
     cfg = config or BCConfig()
     d = demonstrations
@@ -185,15 +204,21 @@ def train_bc(demonstrations: Demonstrations, config: BCConfig | None = None, *, 
     if len(d) == 0:
         raise DemonstrationError("behaviour cloning needs at least one episode")
     policy = BCPolicy(d.observation_space, d.action_space, cfg.hidden, seed=cfg.seed)
+    if init is not None:
+        _check_init(init, policy)
     if len(d) >= 2:
         n_val = max(1, int(round(cfg.val_fraction * len(d))))
         train, val = d.split(min(n_val, len(d) - 1), seed=cfg.seed)
     else:
         train, val = d, d  # a single episode: no held-out data, early stopping watches the training loss
-    flat = _flatten_obs(d.observation_space, train.transitions().obs)
-    policy.obs_mean = flat.mean(axis=0).astype(np.float32)
-    std = flat.std(axis=0)
-    policy.obs_std = np.where(std > 1e-3, std, 1.0).astype(np.float32)  # constant inputs: leave unscaled
+    if init is None:
+        flat = _flatten_obs(d.observation_space, train.transitions().obs)
+        policy.obs_mean = flat.mean(axis=0).astype(np.float32)
+        std = flat.std(axis=0)
+        policy.obs_std = np.where(std > 1e-3, std, 1.0).astype(np.float32)  # constant inputs: leave unscaled
+    else:  # warm start: the same function of the observation to begin with
+        policy.net.load_state_dict({k: v.clone() for k, v in init.net.state_dict().items()})
+        policy.obs_mean, policy.obs_std = init.obs_mean.copy(), init.obs_std.copy()
     xt, yt = _tensors(policy, train)
     xv, yv = _tensors(policy, val)
     loss_fn = nn.CrossEntropyLoss() if policy.discrete else nn.MSELoss()
