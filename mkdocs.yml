@@ -87,6 +87,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - How the code is laid out: architecture.md
+  - Imitation baselines: imitation.md
   - Scaling out on Ray: scaling.md
   - Algorithms:
       - algorithms/index.md
@@ -97,6 +98,10 @@ nav:
       - Trajectory adaptation: algorithms/adaptation.md
       - Trajectory transfer: algorithms/transfer.md
       - Behaviour cloning: algorithms/bc.md
+      - DAgger: algorithms/dagger.md
+      - GAIL and AIRL: algorithms/adversarial.md
+      - SQIL: algorithms/sqil.md
+      - Preference comparisons: algorithms/preferences.md
   - Domains:
       - Highway driving styles: domains/highway.md
       - Any Gymnasium env: domains/gymnasium.md

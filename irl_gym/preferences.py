@@ -80,7 +80,8 @@ class PreferenceConfig:
         iterations: reward/agent alternations after the initial round (``iterations + 1`` rounds in all).
         initial_comparison_frac: share of ``comparisons`` asked in the initial round (from the untrained agent),
             at least one.
-        initial_epoch_multiplier: the first reward fit runs this many times ``reward_epochs`` epochs.
+        initial_epoch_multiplier: the first reward fit runs this many times ``reward_epochs`` epochs (imitation:
+            200 times its 3).
         query_schedule: how the other comparisons are spread over the iterations: ``"hyperbolic"``
             (``1 / (1 + t)``), ``"constant"`` or ``"inverse_quadratic"`` (``1 / (1 + t^2)``), ``t`` from 0 to 1.
         transition_oversampling: a round gathers ``ceil(oversampling * 2 * pairs * L)`` agent steps to cut its
@@ -93,7 +94,9 @@ class PreferenceConfig:
             (default; the fragments treat ending the same way) or ``"plain"``.
         normalize_reward: the agent gets ``(r - mean) / sqrt(var + 1e-5)``, running statistics of the learned
             reward (imitation's ``RunningNorm`` output layer), restarted after each fit from the dataset's steps.
-        reward_epochs: epochs of each reward fit (imitation's script: 3).
+        reward_epochs: epochs of each reward fit (imitation's script: 3; 20 here: with 3, a refit on 200 pairs is
+            some 20 AdamW steps, the reward stays what the first fit on the random agent's pairs made it, and a fresh
+            PPO trained on it reached 70 on CartPole-v1 where it reaches 500 with 20, see the docs).
         reward_batch_size: pairs per minibatch.
         reward_lr: AdamW learning rate.
         reward_weight_decay: AdamW weight decay.
@@ -116,7 +119,7 @@ class PreferenceConfig:
     fragment_length: int = 50
     iterations: int = 5
     initial_comparison_frac: float = 0.1
-    initial_epoch_multiplier: float = 200.0
+    initial_epoch_multiplier: float = 10.0
     query_schedule: str = "hyperbolic"
     transition_oversampling: float = 1.0
     algo: str = "auto"
@@ -125,7 +128,7 @@ class PreferenceConfig:
     net_arch: tuple[int, ...] | None = None
     terminal: str = "absorbing"
     normalize_reward: bool = True
-    reward_epochs: int = 3
+    reward_epochs: int = 20
     reward_batch_size: int = 32
     reward_lr: float = 1e-3
     reward_weight_decay: float = 0.01
@@ -396,8 +399,8 @@ class PreferenceDataset:
         preference: ``(N,)`` in ``[0, 1]``.
         absorbing1, absorbing2: ``(N, L) bool``, the steps past the episode's terminal step (a suffix of the
             fragment); ``None``: none.
-        returns1, returns2: ``(N,)`` the env's return of each fragment (what the synthetic oracle compared), or
-            ``None`` (labels from people).
+        returns1, returns2: ``(N,)`` the env's return of each fragment (what the synthetic oracle compared; ``nan``
+            where unknown), or ``None`` (labels from people).
         observation_space, action_space: the env's spaces (checked against the env the reward is learned in), or
             ``None``.
 
@@ -508,22 +511,25 @@ class PreferenceDataset:
     @classmethod
     def from_fragments(cls, first: Fragments, second: Fragments, preference: np.ndarray, *,
                        observation_space: gym.Space | None = None, action_space: gym.Space | None = None) -> "PreferenceDataset":
-        """Pairs ``(first[k], second[k])`` with their preferences (returns kept when both are known)."""
-        known = np.all(np.isfinite(first.returns)) and np.all(np.isfinite(second.returns))
+        """Pairs ``(first[k], second[k])`` with their preferences (returns kept unless all are unknown)."""
+        known = np.any(np.isfinite(first.returns)) or np.any(np.isfinite(second.returns))
         return cls(first.obs, first.acts, first.next_obs, second.obs, second.acts, second.next_obs, preference,
                    first.absorbing, second.absorbing, first.returns if known else None, second.returns if known else None,
                    observation_space, action_space)
 
     def concat(self, other: "PreferenceDataset") -> "PreferenceDataset":
-        """The pairs of both (``self``'s first); returns are kept when both have them."""
+        """The pairs of both (``self``'s first); returns that only one of them has are ``nan`` (unknown) for the
+        other's pairs."""
         if other.fragment_length != self.fragment_length:
             raise PreferenceFileError(f"cannot join preferences with fragments of {self.fragment_length} and "
                                       f"{other.fragment_length} steps")
-        both = self.returns1 is not None and other.returns1 is not None
         cat = lambda k: np.concatenate([getattr(self, k), getattr(other, k)])  # noqa: E731
+        any_returns = self.returns1 is not None or other.returns1 is not None
+        ret = lambda ds, k: getattr(ds, k) if getattr(ds, k) is not None else np.full(len(ds), np.nan)  # noqa: E731
+        returns = [np.concatenate([ret(self, k), ret(other, k)]) if any_returns else None for k in ("returns1", "returns2")]
         return PreferenceDataset(*(cat(k) for k in _FRAGMENT_KEYS), cat("preference"), cat("absorbing1"), cat("absorbing2"),
-                                 cat("returns1") if both else None, cat("returns2") if both else None,
-                                 self.observation_space or other.observation_space, self.action_space or other.action_space)
+                                 *returns, self.observation_space or other.observation_space,
+                                 self.action_space or other.action_space)
 
     def subset(self, idx: Any) -> "PreferenceDataset":
         """The pairs at ``idx`` (an index array, a slice or a boolean mask)."""
@@ -669,9 +675,13 @@ def fit_reward(reward: NeuralReward, dataset: PreferenceDataset, *, epochs: int 
     Args:
         reward: a :class:`irl_gym.rewards.NeuralReward` with its feature map.
         dataset: the pairs.
-        epochs, batch_size, lr, weight_decay: the optimiser's.
+        epochs: passes over the pairs.
+        batch_size: pairs per minibatch.
+        lr: AdamW's learning rate.
+        weight_decay: AdamW's weight decay.
         noise_prob: the preference model's chance of a random answer.
-        seed: the minibatch order (or ``rng``).
+        seed: seeds the minibatch order (unless ``rng`` is given).
+        rng: the generator of the minibatch order.
 
     Returns:
         ``{"loss", "accuracy", "epochs", "input_mean", "input_std"}``: the loss and accuracy of the trained net on
@@ -859,6 +869,11 @@ def _reward_venv(venv, pay: _AgentReward, *, terminal: str, gamma: float, horizo
             self.finished = []
             return out
 
+        def usable(self, fragment_length: int) -> bool:
+            """Whether the episodes kept (finished or under way) hold a fragment of ``fragment_length`` steps."""
+            return any(t.starts(fragment_length) > 0 for t in self.finished) or any(
+                len(ep["acts"]) >= fragment_length for ep in self._eps)
+
         def partial(self) -> list[Trajectory]:
             """The episodes under way, as trajectories that have not ended."""
             return [Trajectory(np.stack(ep["obs"]), np.stack(ep["acts"]), np.array(ep["rews"]), False)
@@ -900,7 +915,8 @@ class PreferenceResult:
     Attributes:
         reward: the learned :class:`irl_gym.rewards.NeuralReward` over
             :class:`irl_gym.features.ObservationActionFeatures` (``.env`` = the env config), ready for ``.save``.
-        policy: the SB3 agent trained in the loop on the learned reward.
+        policy: the SB3 agent trained in the loop on the learned reward (its training envs are closed; give it an
+            env with ``set_env`` to train it further).
         dataset: every comparison, the given ones first, then the oracle's in the order asked.
         history: one dict per round: ``round``, ``new_comparisons``, ``comparisons`` (in the dataset),
             ``oracle_comparisons`` (so far), ``reward_loss``, ``reward_accuracy``, ``reward_epochs`` (of this
@@ -1007,9 +1023,6 @@ def learn_preferences(demos: Demonstrations | None, env_config: dict, config: Pr
             return env
         return thunk
 
-    threads = torch.get_num_threads()
-    if cfg.torch_threads:
-        torch.set_num_threads(int(cfg.torch_threads))
     venv = _reward_venv(VecMonitor(DummyVecEnv([make(i) for i in range(n_envs)])), pay, terminal=cfg.terminal,
                         gamma=gamma, horizon=horizon)
     sampler = _reward_venv(DummyVecEnv([make(10_000 + i) for i in range(n_envs)]), pay, terminal=cfg.terminal,
@@ -1024,12 +1037,15 @@ def learn_preferences(demos: Demonstrations | None, env_config: dict, config: Pr
             return True
 
     def sample(model, need: int) -> list[Trajectory]:
-        """Rollouts of the agent (stochastic) in the sampling envs, at least ``need`` steps."""
+        """Rollouts of the agent (stochastic) in the sampling envs, at least ``need`` steps and at least one fragment."""
         t0 = time.perf_counter()
         sampler.seed(int(rng.integers(2**31 - 1)))
         obs = sampler.reset()
         taken = 0
-        while taken < need:
+        while taken < need or not sampler.usable(cfg.fragment_length):
+            if taken >= need + n_envs * max(horizon, cfg.fragment_length):
+                raise ValueError(f"PreferenceConfig.fragment_length={cfg.fragment_length}: the agent's episodes are too "
+                                 f"short to cut a fragment from ({taken} steps sampled); use a shorter fragment_length")
             actions, _ = model.predict(obs, deterministic=False)
             obs, _, _, _ = sampler.step(actions)
             taken += n_envs
@@ -1050,7 +1066,8 @@ def learn_preferences(demos: Demonstrations | None, env_config: dict, config: Pr
         order[~from_demos] = np.arange(len(fa))
         order[from_demos] = len(fa) + np.arange(len(fd))
         parts = [f for f in (fa, fd) if len(f)]
-        both = Fragments(*(np.concatenate([getattr(f, k) for f in parts]) for k in ("obs", "acts", "next_obs", "absorbing", "returns")))
+        both = Fragments(*(np.concatenate([getattr(f, k) for f in parts])
+                           for k in ("obs", "acts", "next_obs", "absorbing", "returns")))
         both = both.take(order)
         first, second = both.take(np.arange(0, 2 * n_pairs, 2)), both.take(np.arange(1, 2 * n_pairs, 2))
         labels = synthetic_preferences(first.returns, second.returns, temperature=cfg.oracle_temperature,
@@ -1062,7 +1079,10 @@ def learn_preferences(demos: Demonstrations | None, env_config: dict, config: Pr
     oracle = 0
     fitted = False
     model = None
+    threads = torch.get_num_threads()
     try:
+        if cfg.torch_threads:
+            torch.set_num_threads(int(cfg.torch_threads))
         cls = sb3_class(algo)
         try:
             model = cls("MlpPolicy", venv, seed=cfg.seed, verbose=0, device="cpu", policy_kwargs=policy_kwargs, **hyper)

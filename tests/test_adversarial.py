@@ -153,9 +153,9 @@ def test_gail_discriminator_separates_expert_from_random_and_the_generator_beats
 
 def test_airl_reward_file_reproduces_g_ranks_expert_states_and_trains_an_agent(cartpole, tmp_path):
     d, env = cartpole
-    res = train_airl(d, env, AdversarialConfig(steps=15_360, n_disc_updates_per_round=8, **SHORT))  # 30 rounds
+    res = train_airl(d, env, AdversarialConfig(steps=12_288, n_disc_updates_per_round=8, **SHORT))  # 24 rounds
     ret = evaluate(res.policy, env, episodes=5, seed=100)["env_return"]["mean"]
-    assert ret > 2 * RANDOM_CARTPOLE, ret  # measured: 99 (AIRL starts slower than GAIL)
+    assert ret > 2 * RANDOM_CARTPOLE, ret  # measured: 96 (AIRL starts slower than GAIL)
     path = res.reward.save(tmp_path / "g")
     g = load_reward(path)
     assert g.env["id"] == "CartPole-v1" and g.feature_names == ("obs[0]", "obs[1]", "obs[2]", "obs[3]")
@@ -166,7 +166,7 @@ def test_airl_reward_file_reproduces_g_ranks_expert_states_and_trains_an_agent(c
     assert np.allclose(g(phi.batch(rand.obs, rand.acts, rand.next_obs)), in_training, rtol=1e-10, atol=1e-10)
     g_exp, g_rand = g(phi.batch(exp.obs, exp.acts, exp.next_obs)), g(phi.batch(rand.obs, rand.acts, rand.next_obs))
     auc = np.mean(g_exp[:, None] > g_rand[None, :])  # P(g(expert state) > g(random state))
-    assert auc > 0.8, auc  # measured: 0.98
+    assert auc > 0.8, auc  # measured: 0.97
     wrapped = LearnedReward(gym.make("CartPole-v1"), path)
     obs, _ = wrapped.reset(seed=3)
     nxt, r, *_ = wrapped.step(1)
@@ -193,18 +193,27 @@ def test_seeded_runs_repeat_and_other_seeds_differ(cartpole, tmp_path, capsys):
     assert {"airl/disc_acc", "airl/disc_loss", "rollout/ep_rew_mean"} <= set(events.Tags()["scalars"])
 
 
-def test_sac_generator_on_pendulum_and_its_log_prob(pendulum, tmp_path):
+def test_sac_generator_on_pendulum_relabels_replay_and_its_log_prob(pendulum, tmp_path):
     d, env = pendulum
-    cfg = AdversarialConfig(steps=400, gen_train_timesteps=200, demo_batch_size=128, hyperparameters={"learning_starts": 100})
-    for train in (train_gail, train_airl):
-        res = train(d, env, cfg)
-        assert res.algo == "sac" and res.policy.num_timesteps == 400
-        assert len(res.history["disc_loss"]) == 2 and np.all(np.isfinite(res.history["disc_loss"]))
+    sac = dict(steps=300, gen_train_timesteps=150, demo_batch_size=128, net_arch=(32, 32),
+               hyperparameters={"learning_starts": 200, "buffer_size": 1000, "batch_size": 64})
+    res = train_gail(d, env, AdversarialConfig(**sac))
+    assert res.algo == "sac" and res.policy.num_timesteps == 300 and np.all(np.isfinite(res.history["disc_loss"]))
+    res = train_airl(d, env, AdversarialConfig(reward_normalization="none", **sac))
+    assert res.algo == "sac" and len(res.history["disc_loss"]) == 2
+    net = res.discriminator.net
+    # replayed minibatches carry the current discriminator's reward (SAC: f, its own entropy term stands for -log pi)
+    samples = res.policy.replay_buffer.sample(64)
+    low, high = res.policy.action_space.low, res.policy.action_space.high
+    batch = TransitionBatch(samples.observations.numpy(), low + 0.5 * (samples.actions.numpy() + 1) * (high - low),
+                            samples.next_observations.numpy(), samples.dones.numpy().reshape(-1) > 0.5)
+    with torch.no_grad():
+        assert np.allclose(samples.rewards.numpy().reshape(-1), net.shaped_reward(batch).numpy(), atol=1e-5)
     g = load_reward(res.reward.save(tmp_path / "pendulum-g"))
     exp = expert_batch(d)
     with torch.no_grad():
         assert np.allclose(g(make_feature_map(g.feature_map).batch(exp.obs, exp.acts, exp.next_obs)),
-                           res.discriminator.net.state_reward(exp).numpy(), rtol=1e-10, atol=1e-10)
+                           net.state_reward(exp).numpy(), rtol=1e-10, atol=1e-10)
     # policy_log_prob of SAC's own sampled actions (mapped back to the env's bounds) is the log-prob SAC reports
     actor = res.policy.policy.actor
     obs_t, _ = res.policy.policy.obs_to_tensor(exp.obs[:64])

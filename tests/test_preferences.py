@@ -77,9 +77,9 @@ def test_bradley_terry_fit_ranks_expert_fragments_above_random_ones(expert_demos
     train, test = _pairs(trajs, 60, 30, rng), _pairs(trajs, 200, 30, rng)
     reward = _reward()
     m = fit_reward(reward, train, epochs=60, rng=rng)
-    assert m["accuracy"] > 0.8
+    assert m["accuracy"] > 0.75  # of sampled labels, some of them against the returns (measured 0.83)
     acc, n = _ranking_accuracy(reward, test)
-    assert n > 50 and acc > 0.9, (acc, n)
+    assert n > 50 and acc > 0.9, (acc, n)  # measured 0.97
     # the expert's fragments (all 30 steps balanced) above the random policy's (most fall within 30 steps)
     obs_space, act_space = _spaces()
     ex = cut_fragments(trajectories_from_demos(expert_demos), 100, 30, rng)
@@ -90,7 +90,7 @@ def test_bradley_terry_fit_ranks_expert_fragments_above_random_ones(expert_demos
     assert decided.sum() > 50 and np.mean(r_ex[decided] > r_rd[decided]) > 0.9
     # an untrained net ranks them no better than chance would
     acc0, _ = _ranking_accuracy(_reward(seed=1), test)
-    assert acc0 < 0.8
+    assert acc0 < 0.8  # measured 0.62
 
 
 def test_bradley_terry_fit_recovers_a_known_state_reward(random_demos, one_torch_thread):
@@ -99,11 +99,11 @@ def test_bradley_terry_fit_recovers_a_known_state_reward(random_demos, one_torch
     trajs = [Trajectory(t.observations, t.actions, -10 * np.abs(t.observations[1:, 2]), terminated=False)
              for t in trajectories_from_demos(random_demos)]
     rng = np.random.default_rng(1)
-    train, test = _pairs(trajs, 150, 8, rng, temperature=0.05), _pairs(trajs, 200, 8, rng, sample=False)
+    train, test = _pairs(trajs, 200, 8, rng, temperature=0.05), _pairs(trajs, 200, 8, rng, sample=False)
     reward = _reward()
-    fit_reward(reward, train, epochs=40, rng=rng)
+    fit_reward(reward, train, epochs=60, rng=rng)
     acc, n = _ranking_accuracy(reward, test)
-    assert n == 200 and acc > 0.9, acc
+    assert n == 200 and acc > 0.9, acc  # measured 0.97; an untrained net: 0.54
 
 
 def test_fragments_of_ended_episodes_run_on_in_the_absorbing_state():
@@ -198,7 +198,7 @@ def test_reward_from_a_file_of_labels_alone_and_the_saved_net_is_the_trained_one
     human = PreferenceDataset(labels.obs1, labels.acts1, labels.next_obs1, labels.obs2, labels.acts2, labels.next_obs2,
                               labels.preference, labels.absorbing1, labels.absorbing2)  # people's labels: no returns
     path = human.save(tmp_path / "human.npz")
-    cfg = PreferenceConfig(steps=0, comparisons=0, fragment_length=10, initial_epoch_multiplier=20, seed=0)
+    cfg = PreferenceConfig(steps=0, comparisons=0, fragment_length=10, reward_epochs=3, initial_epoch_multiplier=20, seed=0)
     res = learn_preferences(None, CARTPOLE, cfg, preferences=path)
     assert len(res.dataset) == 40 and len(res.history) == cfg.iterations + 1
     assert res.history[0]["reward_epochs"] == 60 and all(h["reward_loss"] is None for h in res.history[1:])
@@ -213,6 +213,12 @@ def test_reward_from_a_file_of_labels_alone_and_the_saved_net_is_the_trained_one
     d, y = r1 - r2, res.dataset.preference
     loss = float(np.mean(y * np.logaddexp(0, -d) + (1 - y) * np.logaddexp(0, d)))
     assert math.isclose(loss, res.history[0]["reward_loss"], rel_tol=1e-9, abs_tol=1e-12)
+    # people's pairs first, then the oracle's (from the untrained agent: steps=0), their returns unknown
+    both = learn_preferences(None, CARTPOLE, PreferenceConfig(steps=0, comparisons=4, iterations=1, fragment_length=25,
+                                                                reward_epochs=3, initial_epoch_multiplier=2), preferences=path)
+    assert len(both.dataset) == 44 and both.history[0]["new_comparisons"] == 1 and both.history[-1]["oracle_comparisons"] == 4
+    np.testing.assert_array_equal(both.dataset.obs1[:40], human.obs1)
+    assert np.isnan(both.dataset.returns1[:40]).all() and np.isfinite(both.dataset.returns1[40:]).all()
     # it drives LearnedReward
     env = LearnedReward(gym.make("CartPole-v1"), saved, terminal="absorbing", gamma=0.99, horizon=500)
     env.reset(seed=0)
@@ -239,8 +245,9 @@ def test_short_cartpole_run_beats_random(expert_demos, tmp_path):
 
 
 def test_pendulum_with_sac_runs_and_saves(tmp_path):
-    cfg = PreferenceConfig(steps=300, comparisons=6, iterations=1, fragment_length=20, initial_epoch_multiplier=5,
-                           hyperparameters={"learning_starts": 100, "batch_size": 32}, net_arch=(16, 16), seed=0)
+    cfg = PreferenceConfig(steps=300, comparisons=6, iterations=1, fragment_length=20, reward_epochs=3,
+                           initial_epoch_multiplier=5, net_arch=(16, 16), seed=0,
+                           hyperparameters={"learning_starts": 200, "batch_size": 32, "buffer_size": 1000})
     res = learn_preferences(None, env_config("Pendulum-v1"), cfg)
     assert type(res.policy).__name__ == "SAC" and res.history[-1]["agent_steps"] >= 300
     assert res.reward.feature_names[-1] == "absorbing" and len(res.dataset) == 6
@@ -257,8 +264,8 @@ def test_pendulum_with_sac_runs_and_saves(tmp_path):
 
 
 def test_seeded_runs_repeat(expert_demos):
-    cfg = dict(steps=256, comparisons=8, iterations=1, fragment_length=10, n_envs=2, initial_epoch_multiplier=5,
-               hyperparameters={"n_steps": 64, "n_epochs": 2})
+    cfg = dict(steps=256, comparisons=8, iterations=1, fragment_length=10, n_envs=2, reward_epochs=3,
+               initial_epoch_multiplier=5, hyperparameters={"n_steps": 64, "n_epochs": 2})
     a = learn_preferences(expert_demos, CARTPOLE, PreferenceConfig(**cfg, seed=3))
     b = learn_preferences(expert_demos, CARTPOLE, PreferenceConfig(**cfg, seed=3))
     c = learn_preferences(expert_demos, CARTPOLE, PreferenceConfig(**cfg, seed=4))
@@ -294,5 +301,8 @@ def test_bad_inputs_are_refused(tmp_path, random_demos):
         learn_preferences(None, CARTPOLE, PreferenceConfig(fragment_length=20), preferences=ds)
     with pytest.raises(PreferenceFileError, match="observation"):
         learn_preferences(None, env_config("MountainCar-v0"), PreferenceConfig(comparisons=0), preferences=ds)
+    with pytest.raises(ValueError, match="fragment_length=10: the agent's episodes are too short"):
+        learn_preferences(None, {"id": "Pendulum-v1", "kwargs": {"max_episode_steps": 5}},
+                          PreferenceConfig(steps=0, comparisons=2, fragment_length=10, hyperparameters={"buffer_size": 100}))
     with pytest.raises(ValueError, match="replay_buffer_class"):
         PreferenceConfig(hyperparameters={"replay_buffer_class": object})

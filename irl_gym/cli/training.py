@@ -125,8 +125,8 @@ def evaluate_command(
             typer.echo(json.dumps(res, indent=2))
             return
         r = res["env_return"]
-        console.print(f"{agent} in {cfg['id']}, {episodes} episodes from seed {seed}: env return {r['mean']:.3f} "
-                      f"(95 % CI {r['ci95'][0]}, {r['ci95'][1]})")
+        ci = "" if r["ci95"][0] is None else f" (95 % CI {r['ci95'][0]:.3f}, {r['ci95'][1]:.3f})"
+        console.print(f"{agent} in {cfg['id']}, {episodes} episodes from seed {seed}: env return {r['mean']:.3f}{ci}")
         if res["learned_return"] is not None:
             console.print(f"learned return {res['learned_return']['mean']:.3f}")
         return

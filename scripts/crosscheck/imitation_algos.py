@@ -11,6 +11,10 @@ actions, environment return) and writes a JSON result atomically::
      "cpu_s": its process CPU seconds, "env_steps": env steps taken while training, "settings": {...}, "versions": {...},
      "retrain_returns", "retrain_wall_s", "retrain_cpu_s", "retrain_env_steps" (AIRL only)}
 
+If imitation itself stops with an error (preference comparisons raise when no trajectory is as long as a fragment,
+as on CartPole-v1 once the agent falls within 50 steps), the JSON has ``"returns": null`` and ``"error"`` instead
+and the exit status is 1; bad inputs (demos file, env, algorithm) raise as usual.
+
 AIRL also trains a fresh agent of the generator's kind on ``reward_test`` (the unshaped reward, the one that is meant
 to transfer) for ``retrain_steps`` and evaluates it (``retrain_returns``).
 
@@ -395,9 +399,14 @@ def run_preferences(env_id, s, seed, trajs, logger, tmp, progress):
         initial_comparison_frac=cfg["initial_comparison_frac"],
         initial_epoch_multiplier=cfg["initial_epoch_multiplier"], query_schedule=cfg["query_schedule"],
         allow_variable_horizon=s["variable_horizon"], custom_logger=logger)
-    metrics = trainer.train(total_timesteps=cfg["steps"], total_comparisons=cfg["comparisons"])
-    return {"policy": agent, **elapsed(t0, ""), "env_steps": venv.steps,
-            "reward_accuracy": float(metrics["reward_accuracy"]), "reward_loss": float(metrics["reward_loss"])}
+    # imitation 1.0.1 trains the agent once per entry of its query schedule, which has iterations + 1 entries
+    # (the initial comparisons, then one per iteration), each for total_timesteps // iterations steps: asking for
+    # steps * iterations / (iterations + 1) makes the agent train for ``steps`` in all, the shared budget.
+    total = cfg["steps"] * cfg["iterations"] // (cfg["iterations"] + 1)
+    metrics = trainer.train(total_timesteps=total, total_comparisons=cfg["comparisons"])
+    return {"policy": agent, **elapsed(t0, ""), "env_steps": venv.steps, "agent_steps": int(agent.num_timesteps),
+            "imitation_total_timesteps": total, "reward_accuracy": float(metrics["reward_accuracy"]),
+            "reward_loss": float(metrics["reward_loss"])}
 
 
 RUNNERS = {"bc": run_bc, "dagger": run_dagger, "gail": run_gail, "airl": run_airl, "sqil": run_sqil,
@@ -405,6 +414,14 @@ RUNNERS = {"bc": run_bc, "dagger": run_dagger, "gail": run_gail, "airl": run_air
 
 
 # --------------------------------------------------------------------------------------------------- driver
+
+class TrainingFailed(Exception):
+    """imitation's training stopped with an error (the inputs were fine): recorded as a failed cell."""
+
+    def __init__(self, message: str, times: dict[str, float]):
+        super().__init__(message)
+        self.times = times
+
 
 def write_json_atomic(path: pathlib.Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -420,7 +437,7 @@ def write_json_atomic(path: pathlib.Path, data: dict) -> None:
 
 
 def run_cell(demos: str, env_id: str, algo: str, seed: int, *, settings_env: str | None = None, quick: bool = False,
-             progress: bool = False) -> dict:
+             progress: bool = False, verbose: bool = False) -> dict:
     """Train and evaluate one cell; the result dict (see the module docstring)."""
     import gymnasium as gym
     import imitation
@@ -441,8 +458,12 @@ def run_cell(demos: str, env_id: str, algo: str, seed: int, *, settings_env: str
         print(f"warning: {demos} holds {len(trajs)} episodes, the settings say {s['demos']}", file=sys.stderr)
     with tempfile.TemporaryDirectory(prefix=f"imitation-{algo}-") as tmpdir:
         tmp = pathlib.Path(tmpdir)
-        logger = imit_logger.configure(tmp / "log", ["csv"])
-        out = RUNNERS[algo](env_id, s, seed, trajs, logger, tmp, progress)
+        logger = imit_logger.configure(tmp / "log", ["stdout", "csv"] if verbose else ["csv"])
+        t0 = clock()
+        try:
+            out = RUNNERS[algo](env_id, s, seed, trajs, logger, tmp, progress)
+        except (ValueError, RuntimeError, AssertionError) as err:
+            raise TrainingFailed(f"{type(err).__name__}: {err}", elapsed(t0, "")) from err
         result = {"toolkit": "imitation", "env": env_id, "algo": algo, "seed": seed,
                   "returns": evaluate(out.pop("policy"), env_id, s["eval"]),
                   "wall_s": round(out.pop("wall_s"), 3), "cpu_s": round(out.pop("cpu_s"), 3),
@@ -472,9 +493,24 @@ def main(argv=None) -> int:
     p.add_argument("--settings-env", default=None, help="take the settings of this env id (default: --env)")
     p.add_argument("--quick", action="store_true", help="budgets cut to a few thousand steps (smoke runs)")
     p.add_argument("--progress", action="store_true", help="progress bars")
+    p.add_argument("--verbose", action="store_true", help="imitation's training log on stdout")
     a = p.parse_args(argv)
-    result = run_cell(a.demos, a.env, a.algo, a.seed, settings_env=a.settings_env, quick=a.quick,
-                      progress=a.progress)
+    try:
+        result = run_cell(a.demos, a.env, a.algo, a.seed, settings_env=a.settings_env, quick=a.quick,
+                          progress=a.progress, verbose=a.verbose)
+    except TrainingFailed as failure:
+        # imitation refused to go on (e.g. preference comparisons with no trajectory as long as a fragment):
+        # a result, recorded as such, exit status 1.
+        import traceback
+
+        traceback.print_exception(failure.__cause__)
+        s = settings_mod.settings_for(a.settings_env or a.env, quick=a.quick)
+        write_json_atomic(pathlib.Path(a.out), {
+            "toolkit": "imitation", "env": a.env, "algo": a.algo, "seed": a.seed, "returns": None,
+            "error": str(failure), **{k: round(v, 3) for k, v in failure.times.items()}, "quick": a.quick, "settings_env": a.settings_env or a.env,
+            "settings": {"eval": s["eval"], a.algo: s[a.algo]}})
+        print(f"imitation {a.algo} {a.env} seed {a.seed}: FAILED ({failure}) -> {a.out}")
+        return 1
     write_json_atomic(pathlib.Path(a.out), result)
     r = np.asarray(result["returns"])
     extra = ""
