@@ -47,12 +47,15 @@ SQIL_ALGOS = ("auto", "dqn", "sac")
 """The values of :class:`SQILConfig` ``algo``."""
 
 DQN_DEFAULTS: dict[str, Any] = {
-    "learning_rate": 2.3e-3, "batch_size": 64, "buffer_size": 100_000, "learning_starts": 1_000, "gamma": 0.99,
+    "learning_rate": 2.3e-3, "batch_size": 64, "buffer_size": 100_000, "learning_starts": 1_000, "gamma": 0.95,
     "target_update_interval": 10, "train_freq": 256, "gradient_steps": 128, "exploration_fraction": 0.16,
     "exploration_final_eps": 0.04,
 }
-"""DQN keyword arguments of :func:`train_sqil` over SB3's own (rl-baselines3-zoo's tuned CartPole-v1 DQN);
-:class:`SQILConfig` ``hyperparameters`` override them."""
+"""DQN keyword arguments of :func:`train_sqil` over SB3's own: rl-baselines3-zoo's tuned CartPole-v1 DQN, but with
+``gamma`` 0.95 instead of 0.99. Once the agent's own transitions (reward 0) cover the expert's states, what ranks the
+expert's action above the others is the reward gap, about 1/2 against Q-values of order 1/(1 - gamma); with 0.99 the
+greedy policy collapsed and recovered repeatedly after ~20k steps (CartPole, seed 2: 95 at 50k), with 0.95 it stayed
+at 500. :class:`SQILConfig` ``hyperparameters`` override them."""
 
 SAC_DEFAULTS: dict[str, Any] = {}
 """SAC keyword arguments over SB3's own (none: SB3's defaults)."""

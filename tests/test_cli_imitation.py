@@ -52,8 +52,11 @@ def test_imitate_gail_sqil_write_sb3_agents_that_evaluate(cartpole_demos, tmp_pa
 
 def test_imitate_dagger_with_a_scripted_expert_aggregates_a_dataset(cartpole_demos, tmp_path):
     out = tmp_path / "dagger"
-    _ok(["imitate", cartpole_demos, "--algo", "dagger", "--expert", "irl_gym.envs.experts:cartpole", "--rounds", "1",
-         "--steps-per-round", "100", "--out", out])
+    args = ["imitate", cartpole_demos, "--algo", "dagger", "--expert", "irl_gym.envs.experts:cartpole", "--rounds", "1",
+            "--steps-per-round", "100", "--out", out]
+    _ok(args + ["--rounds", "0"])
+    _ok(args)  # a rerun into the same agent directory replaces its dataset
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
     assert read_agent(out)["kind"] == "bc"
     agg = demos.load(out / "dagger-data")
     assert sum(len(e) for e in agg) >= sum(len(e) for e in demos.load(cartpole_demos)) + 100  # the demos and round 1
@@ -82,7 +85,7 @@ def test_learn_preferences_writes_reward_and_the_comparisons(cartpole_demos, tmp
     assert pathlib.Path(report["preferences"]).is_file()
     # the comparisons file is the human-label format: learning from it alone (no oracle queries) works
     again = tmp_path / "again.npz"
-    _ok(["learn", cartpole_demos, "--algo", "preferences", "--steps", "512", "--n-envs", "4", "--comparisons", "1",
+    _ok(["learn", cartpole_demos, "--algo", "preferences", "--steps", "512", "--n-envs", "4", "--comparisons", "0",
          "--preferences", report["preferences"], "--out", again])
     assert load_reward(again).feature_names == load_reward(reward).feature_names
 

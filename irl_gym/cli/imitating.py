@@ -4,7 +4,9 @@ spaces, an unmodified SB3 agent where one is trained."""
 
 from __future__ import annotations
 
+import os
 import pathlib
+import shutil
 from dataclasses import fields, is_dataclass
 from enum import Enum
 from typing import Any, Optional
@@ -91,7 +93,7 @@ def imitate(
     rl_algo: RLChoice = typer.Option(RLChoice.auto, help="gail: the generator (auto: ppo for Discrete actions, sac for Box); sqil: dqn or sac (auto by the action space)."),
     n_envs: Optional[int] = typer.Option(None, min=1, help="gail: the generator's parallel envs (default 8)."),
     expert: Optional[str] = typer.Option(None, help="dagger: the expert that labels visited states: a policy spec as irl-gym record --policy takes (an SB3 .zip, an agent directory, module:function, path/to/file.py:function) or manual (a person at the keyboard)."),
-    rounds: Optional[int] = typer.Option(None, min=1, help="dagger: rounds after the first BC fit (default 10)."),
+    rounds: Optional[int] = typer.Option(None, min=0, help="dagger: rounds after the first BC fit (default 10)."),
     steps_per_round: Optional[int] = typer.Option(None, min=1, help="dagger: env steps labelled per round (default 500)."),
     beta_rampdown: Optional[int] = typer.Option(None, min=1, help="dagger: rounds over which beta, the chance the expert's action is executed, falls linearly from 1 to 0 (default 15)."),
     dataset_out: Optional[pathlib.Path] = typer.Option(None, help="dagger: write the aggregated dataset (visited states, the expert's labels) here as a Minari dataset (default: OUT/dagger-data)."),
@@ -122,7 +124,14 @@ def imitate(
             raise typer.BadParameter("DAgger needs an expert to label the states it visits: --expert SPEC or --expert manual", param_hint="--expert")
         conf = _config(DAggerConfig, rounds=rounds, steps_per_round=steps_per_round, beta_rampdown_rounds=beta_rampdown, seed=seed,
                        bc=BCConfig(seed=seed))
-        res = train_dagger(d, cfg, expert, conf, dataset_out=dataset_out or out / "dagger-data", progress=True)
+        target = dataset_out or out / "dagger-data"
+        fresh = target if dataset_out is not None or not target.exists() else out / ".dagger-data.new"
+        shutil.rmtree(out / ".dagger-data.new", ignore_errors=True)
+        res = train_dagger(d, cfg, expert, conf, dataset_out=fresh, progress=True)
+        if fresh != target:  # a rerun into the same agent directory: its own earlier dataset is replaced
+            shutil.rmtree(target)
+            os.replace(fresh, target)
+            res.dataset = target
         save_bc_agent(res.policy, out, cfg)
         write_json_atomic(out / "history.json", _jsonable({"history": res.history, "dataset": res.dataset}))
         console.print(f"aggregated dataset: {res.dataset}")
@@ -164,7 +173,7 @@ def learn_airl(demos_dir: pathlib.Path, out: pathlib.Path, policy_out: Optional[
 
 def learn_prefs(demos_dir: pathlib.Path, out: pathlib.Path, policy_out: Optional[pathlib.Path], *, steps: Optional[int],
                 rl_algo: str, n_envs: Optional[int], hyperparameters: Optional[str], seed: int,
-                comparisons: Optional[int], preferences: Optional[pathlib.Path]) -> pathlib.Path:
+                comparisons: Optional[int], preferences: Optional[pathlib.Path], fragment_length: Optional[int] = None) -> pathlib.Path:
     """``irl-gym learn --algo preferences``: a reward net from pairwise preferences (the env's reward as the synthetic
     oracle, or labels from ``preferences``) to ``out``; the gathered comparisons beside it (``.prefs.npz``)."""
     hyper = parse_json_option(hyperparameters, "--hyperparameters")
@@ -174,7 +183,7 @@ def learn_prefs(demos_dir: pathlib.Path, out: pathlib.Path, policy_out: Optional
     if preferences is not None:
         PreferenceDataset.load(preferences)  # a malformed file fails here, before any training
     conf = _config(PreferenceConfig, steps=steps, algo=rl_algo, n_envs=n_envs, seed=seed, hyperparameters=hyper,
-                   comparisons=comparisons)
+                   comparisons=comparisons, fragment_length=fragment_length)
     res = learn_preferences(d, cfg, conf, preferences=preferences, progress=True)
     res.reward.env = cfg
     path = res.reward.save(out)

@@ -66,7 +66,8 @@ def learn(
     n_envs: Optional[int] = typer.Option(None, min=1, help="airl, preferences: the agent's parallel envs (default 8 for ppo, 1 for sac)."),
     hyperparameters: Optional[str] = typer.Option(None, help='airl, preferences: SB3 keyword arguments of the agent over the defaults, JSON object or file.'),
     policy_out: Optional[pathlib.Path] = typer.Option(None, help="airl, preferences: also write the SB3 agent trained with the reward (the generator) as an agent directory here."),
-    comparisons: Optional[int] = typer.Option(None, min=1, help="preferences: synthetic oracle queries in total (default 200)."),
+    comparisons: Optional[int] = typer.Option(None, min=0, help="preferences: synthetic oracle queries in total (default 200; 0 with --preferences: learn from those labels alone)."),
+    fragment_length: Optional[int] = typer.Option(None, min=1, help="preferences: steps per trajectory fragment (default 50; a --preferences file's own length must match)."),
     preferences: Optional[pathlib.Path] = typer.Option(None, help="preferences: labelled fragment pairs (a .npz in the preferences file format, e.g. from people) to learn from beside the oracle's."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
@@ -77,11 +78,11 @@ def learn(
     if algo in (Algo.airl, Algo.preferences):
         common = dict(steps=steps, rl_algo=rl_algo.value, n_envs=n_envs, hyperparameters=hyperparameters, seed=seed)
         if algo == Algo.airl:
-            if preferences is not None or comparisons is not None:
-                raise typer.BadParameter("--preferences and --comparisons are the preference learner's (--algo preferences)", param_hint="--algo")
+            if preferences is not None or comparisons is not None or fragment_length is not None:
+                raise typer.BadParameter("--preferences, --comparisons and --fragment-length are the preference learner's (--algo preferences)", param_hint="--algo")
             learn_airl(demos_dir, out, policy_out, **common)
         else:
-            learn_prefs(demos_dir, out, policy_out, comparisons=comparisons, preferences=preferences, **common)
+            learn_prefs(demos_dir, out, policy_out, comparisons=comparisons, preferences=preferences, fragment_length=fragment_length, **common)
         return
     if algo == Algo.cioc:
         _learn_cioc(demos_dir, reward, out, gp_beta)

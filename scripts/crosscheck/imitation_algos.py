@@ -401,8 +401,13 @@ def run_preferences(env_id, s, seed, trajs, logger, tmp, progress):
         allow_variable_horizon=s["variable_horizon"], custom_logger=logger)
     # imitation 1.0.1 trains the agent once per entry of its query schedule, which has iterations + 1 entries
     # (the initial comparisons, then one per iteration), each for total_timesteps // iterations steps: asking for
-    # steps * iterations / (iterations + 1) makes the agent train for ``steps`` in all, the shared budget.
-    total = cfg["steps"] * cfg["iterations"] // (cfg["iterations"] + 1)
+    # about steps * iterations / (iterations + 1) makes the agent train for ``steps`` in all, the shared budget.
+    # PPO learns in whole rollouts (n_envs * n_steps), so each phase is rounded down to whole rollouts.
+    phase = cfg["steps"] // (cfg["iterations"] + 1)
+    if cfg["agent"] == "ppo":
+        rollout = cfg["n_envs"] * cfg["ppo"]["n_steps"]
+        phase = max(rollout, phase // rollout * rollout)
+    total = phase * cfg["iterations"]
     metrics = trainer.train(total_timesteps=total, total_comparisons=cfg["comparisons"])
     return {"policy": agent, **elapsed(t0, ""), "env_steps": venv.steps, "agent_steps": int(agent.num_timesteps),
             "imitation_total_timesteps": total, "reward_accuracy": float(metrics["reward_accuracy"]),

@@ -89,8 +89,12 @@ def main() -> int:
         policy = train_bc(d, cfg)
     elif args.algo == "dagger":
         steps_per_round = int(s["round_min_steps"])
+        # as imitation's DAgger: each round goes on training the same policy for bc_epochs_per_round epochs over all
+        # data so far (irl-gym's default refits from scratch with early stopping, which costs more per round)
+        bc = bc_config(s["bc"], args.seed)
+        bc.max_epochs = int(s["bc_epochs_per_round"])
         cfg = DAggerConfig(rounds=max(0, int(s["expert_steps"]) // steps_per_round - 1), steps_per_round=steps_per_round,
-                           beta_rampdown_rounds=int(s["beta_rampdown_rounds"]), bc=bc_config(s["bc"], args.seed), seed=args.seed)
+                           beta_rampdown_rounds=int(s["beta_rampdown_rounds"]), bc=bc, seed=args.seed, warm_start=True)
         res = train_dagger(d if s.get("use_demos") else None, env_config, f"irl_gym.envs.experts:{s_all['expert']}", cfg)
         policy = res.policy
         out["history"] = res.history
@@ -108,7 +112,8 @@ def main() -> int:
         hyper, arch = _split(s[agent])
         cfg = PreferenceConfig(steps=int(s["steps"]), comparisons=int(s["comparisons"]), fragment_length=int(s["fragment_length"]),
                                iterations=int(s["iterations"]), initial_comparison_frac=float(s["initial_comparison_frac"]),
-                               initial_epoch_multiplier=float(s["initial_epoch_multiplier"]), reward_epochs=int(s["reward_epochs"]),
+                               # reward_epochs, initial_epoch_multiplier: irl-gym's defaults (20, 10), not imitation's (3, 200):
+                               # with those a refit on 200 pairs is about 20 optimiser steps (docs/algorithms/preferences.md)
                                reward_batch_size=int(s["reward_batch_size"]), reward_lr=float(s["reward_lr"]),
                                query_schedule=s["query_schedule"], transition_oversampling=float(s["transition_oversampling"]),
                                algo=agent, n_envs=int(s["n_envs"]), hyperparameters=hyper, net_arch=arch,
