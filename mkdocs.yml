@@ -121,6 +121,7 @@ nav:
       - Continuous IOC on highway-env: experiments/cioc-highway.md
       - Adaptation, transfer and BC: experiments/adaptation-transfer.md
       - Classic Gymnasium envs: experiments/any-env.md
+      - Imitation baselines against imitation: experiments/imitation-baselines.md
   - Benchmarks: benchmarks.md
   - Command line: cli.md
   - API reference: reference/

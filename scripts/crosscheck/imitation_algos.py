@@ -8,8 +8,9 @@ with the shared settings of ``imitation_settings.py``, evaluates the policy on t
 actions, environment return) and writes a JSON result atomically::
 
     {"toolkit": "imitation", "env", "algo", "seed", "returns": [10 floats], "wall_s": training seconds,
-     "cpu_s": its process CPU seconds, "env_steps": env steps taken while training, "settings": {...}, "versions": {...},
-     "retrain_returns", "retrain_wall_s", "retrain_cpu_s", "retrain_env_steps" (AIRL only)}
+     "cpu_s": its process CPU seconds, "env_steps": env steps taken while training, "settings": {...},
+     "versions": {...}, "retrain_returns", "retrain_wall_s", "retrain_cpu_s", "retrain_env_steps" (AIRL only),
+     "rounds" (DAgger), "agent_steps", "reward_accuracy", "reward_loss" (preferences)}
 
 If imitation itself stops with an error (preference comparisons raise when no trajectory is as long as a fragment,
 as on CartPole-v1 once the agent falls within 50 steps), the JSON has ``"returns": null`` and ``"error"`` instead
@@ -512,7 +513,8 @@ def main(argv=None) -> int:
         s = settings_mod.settings_for(a.settings_env or a.env, quick=a.quick)
         write_json_atomic(pathlib.Path(a.out), {
             "toolkit": "imitation", "env": a.env, "algo": a.algo, "seed": a.seed, "returns": None,
-            "error": str(failure), **{k: round(v, 3) for k, v in failure.times.items()}, "quick": a.quick, "settings_env": a.settings_env or a.env,
+            "error": str(failure), **{k: round(v, 3) for k, v in failure.times.items()}, "quick": a.quick,
+            "settings_env": a.settings_env or a.env,
             "settings": {"eval": s["eval"], a.algo: s[a.algo]}})
         print(f"imitation {a.algo} {a.env} seed {a.seed}: FAILED ({failure}) -> {a.out}")
         return 1

@@ -16,8 +16,8 @@ Where the numbers come from (``SOURCES`` repeats this per key):
   CartPole's 5000 demo steps) instead of ``scripts/train_imitation.py``'s 50_000, which take ~4 min on this CPU.
 - DAgger: 4 BC epochs per round (``DAggerTrainer.DEFAULT_N_EPOCHS``), rounds of at least 500 env steps
   (``SimpleDAggerTrainer.train``'s default). Ours, for the 5000-step budget: 1 episode minimum per round (imitation:
-  3, which with 500-step CartPole episodes leaves 3 rounds) and beta ramped from 1 to 0 over 5 rounds (imitation:
-  ``LinearBetaSchedule(15)``, which would keep beta >= 0.7 for the whole budget).
+  3, which with 500-step CartPole episodes leaves 3 or 4 rounds) and beta ramped from 1 to 0 over 5 rounds
+  (imitation: ``LinearBetaSchedule(15)``, which would keep beta >= 0.8 for the whole budget).
 - GAIL / AIRL with PPO: ``docs/algorithms/gail.rst`` and ``airl.rst`` (PPO batch 64, lr 4e-4 / 5e-4, gamma 0.95,
   5 epochs, AIRL clip 0.1 and vf_coef 0.1; demo_batch_size 1024 / 2048, generator buffer 512, 8 / 16 discriminator
   updates per round; reward nets ``BasicRewardNet`` / ``BasicShapedRewardNet`` with ``RunningNorm`` inputs; 8 envs).
@@ -32,8 +32,13 @@ Where the numbers come from (``SOURCES`` repeats this per key):
   multiplier 4, exploration 0.05, 200 comparisons, 5 iterations, hyperbolic schedule) with 50-step fragments (theirs
   100) and our budgets. Pendulum: SAC agent.
 - Pendulum uses SAC (zoo settings, [64, 64] nets) as generator / agent for GAIL, AIRL, SQIL and preferences: 10_000
-  steps (the zoo trains 20_000), since SAC is slow on CPU (~12 ms per update here with [64, 64], ~30 with [256, 256]). GAIL/AIRL with SAC need ``gen_train_timesteps`` (imitation's default for off-policy generators
-  is ``n_envs`` steps per round, one step): 1000 steps per round.
+  steps (the zoo trains 20_000), since SAC is slow on CPU (~12 ms per update here with [64, 64], ~30 with
+  [256, 256]). GAIL/AIRL with SAC need ``gen_train_timesteps`` (imitation's default for off-policy generators is
+  ``n_envs`` steps per round, one step): 1000 steps per round.
+
+Caveat: CartPole-v1 (+1 per step) and MountainCar-v0 (-1 per step) give every fixed-length fragment the same
+return, so synthetic preferences there are coin flips on both sides (reward-model accuracy ~0.5); only Pendulum's
+preference cells measure preference learning.
 
 Keys shared by both sides (names are ours; each side maps them onto its own API):
 
