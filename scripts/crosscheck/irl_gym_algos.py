@@ -128,7 +128,7 @@ def main() -> int:
     if args.algo == "airl":
         gen = s["gen"]
         hyper, arch = _split(s[gen])
-        rcfg = SB3Config(algo=gen, steps=int(s["retrain_steps"]), seed=args.seed, hyperparameters=hyper,
+        rcfg = SB3Config(algo=gen, steps=int(s["retrain_steps"]), seed=args.seed, hyperparameters=hyper, n_envs=int(s["n_envs"]),
                          net_arch=arch or (64, 64), normalize_reward=bool(s["retrain_normalize_reward"]))
         t1 = time.perf_counter()
         fresh = train_on_reward(res.reward, env_config, rcfg)
