@@ -120,9 +120,12 @@ def rows(cells: list[dict], bases: dict) -> list[dict]:
                     if not got:
                         continue
                     ns = [normalised(c[key], bases[env_id]) for c in got]
-                    wall = [c["wall_s"] + (c.get("retrain_wall_s", 0.0) if key == "retrain_returns" else 0.0) for c in got]
+                    retrain = key == "retrain_returns"
+                    wall = [c["wall_s"] + (c.get("retrain_wall_s", 0.0) if retrain else 0.0) for c in got]
+                    cpu = [c["cpu_s"] + (c.get("retrain_cpu_s", 0.0) if retrain else 0.0) for c in got if c.get("cpu_s") is not None]
                     row[tk] = {"mean": float(np.mean(ns)), "min": float(np.min(ns)), "max": float(np.max(ns)),
-                               "seeds": [c["seed"] for c in got], "per_seed": ns, "wall_s": float(np.mean(wall))}
+                               "seeds": [c["seed"] for c in got], "per_seed": ns, "wall_s": float(np.mean(wall)),
+                               "cpu_s": float(np.mean(cpu)) if len(cpu) == len(got) else None}
                 if "irl-gym" in row and "imitation" in row:
                     ours, peer = row["irl-gym"], row["imitation"]
                     row["return_ok"] = ours["mean"] >= peer["min"] - 1e-9
@@ -136,9 +139,10 @@ def table(rs: list[dict]) -> str:
     def cell(x):
         if x is None:
             return "—", "—"
-        return f"{x['mean']:.2f} [{x['min']:.2f}, {x['max']:.2f}] ({len(x['seeds'])})", f"{x['wall_s']:.0f}"
+        cpu = "" if x.get("cpu_s") is None else f" ({x['cpu_s']:.0f})"
+        return f"{x['mean']:.2f} [{x['min']:.2f}, {x['max']:.2f}] ({len(x['seeds'])})", f"{x['wall_s']:.0f}{cpu}"
 
-    lines = ["| env | algorithm | irl-gym normalised return | imitation normalised return | irl-gym wall s | imitation wall s | bar |",
+    lines = ["| env | algorithm | irl-gym normalised return [min, max] (seeds) | imitation normalised return | irl-gym wall s (CPU s) | imitation wall s (CPU s) | bar |",
              "|---|---|---|---|---:|---:|---|"]
     for r in rs:
         (a, aw), (b, bw) = cell(r.get("irl-gym")), cell(r.get("imitation"))

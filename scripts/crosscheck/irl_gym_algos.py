@@ -83,7 +83,7 @@ def main() -> int:
     env_config = {"id": args.env, "kwargs": {}}
     d = demos_mod.load(args.demos)
     out: dict = {"toolkit": "irl-gym", "env": args.env, "algo": args.algo, "seed": args.seed, "settings": s}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if args.algo == "bc":
         cfg = bc_config(s, args.seed)
         policy = train_bc(d, cfg)
@@ -122,7 +122,7 @@ def main() -> int:
         res = learn_preferences(d, env_config, cfg)
         policy = res.policy
         out["history"] = res.history
-    out["wall_s"] = time.perf_counter() - t0
+    out["wall_s"], out["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
     out["config"] = json.loads(json.dumps(asdict(cfg), default=str))
     out["returns"] = evaluate(policy, env_config, episodes=int(ev["episodes"]), seed=int(ev["seed"]))["env_return"]["per_episode"]
     if args.algo == "airl":
@@ -130,9 +130,9 @@ def main() -> int:
         hyper, arch = _split(s[gen])
         rcfg = SB3Config(algo=gen, steps=int(s["retrain_steps"]), seed=args.seed, hyperparameters=hyper, n_envs=int(s["n_envs"]),
                          net_arch=arch or (64, 64), normalize_reward=bool(s["retrain_normalize_reward"]))
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         fresh = train_on_reward(res.reward, env_config, rcfg)
-        out["retrain_wall_s"] = time.perf_counter() - t1
+        out["retrain_wall_s"], out["retrain_cpu_s"] = time.perf_counter() - t1, time.process_time() - c1
         out["retrain_returns"] = evaluate(fresh, env_config, episodes=int(ev["episodes"]), seed=int(ev["seed"]))["env_return"]["per_episode"]
     write_json_atomic(args.out, json.loads(json.dumps(out, default=str)))
     return 0
