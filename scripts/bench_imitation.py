@@ -164,25 +164,34 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2, help="cells run at a time (each one process, one thread)")
     p.add_argument("--quick", action="store_true", help="budgets cut to a smoke test (the table is then not a result)")
     p.add_argument("--report", type=pathlib.Path, default=None, help="write the table (Markdown) and results.json into this folder")
+    p.add_argument("--table-only", action="store_true", help="tabulate the finished cells only (train nothing)")
     args = p.parse_args()
     bad = [e for e in args.envs if e not in SETTINGS]
     if bad:
         p.error(f"--envs: no settings for {bad}; known: {list(SETTINGS)}")
-    if "imitation" in args.toolkits:
+    if "imitation" in args.toolkits and not args.table_only:
         ensure_venv(args.venv)
     out = args.out / ("quick" if args.quick else "full")
     bases = {e: prepare_env(e, out) for e in args.envs}
     jobs = [(tk, e, a, s) for s in args.seeds for e in args.envs for a in args.algos for tk in args.toolkits]
     t0 = time.time()
-    with ThreadPoolExecutor(max(1, args.workers)) as pool:
-        cells = list(pool.map(lambda j: run_cell(*j, out, args.venv, args.quick), jobs))
+    if args.table_only:
+        paths = [out / e / tk / f"{a}-seed{s}.json" for tk, e, a, s in jobs]
+        cells = [json.loads(q.read_text()) for q in paths if q.is_file()]
+        jobs = [None] * len(cells)
+    else:
+        with ThreadPoolExecutor(max(1, args.workers)) as pool:
+            cells = list(pool.map(lambda j: run_cell(*j, out, args.venv, args.quick), jobs))
     rs = rows(cells, bases)
     text = table(rs)
     print(text)
     print(f"{len(jobs)} cells, {sum(bool(c.get('failed')) for c in cells)} failed, {time.time() - t0:.0f} s this run")
     if args.report is not None:
         args.report.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(args.report / "results.json", {"baselines": bases, "rows": rs, "cells": cells, "quick": args.quick})
+        keep = ("toolkit", "env", "algo", "seed", "returns", "retrain_returns", "wall_s", "cpu_s", "retrain_wall_s",
+                "retrain_cpu_s", "error")
+        small = [{k: c[k] for k in keep if k in c} for c in cells]  # the settings are in imitation_settings.py
+        write_json_atomic(args.report / "results.json", {"baselines": bases, "rows": rs, "cells": small, "quick": args.quick})
         write_text_atomic(args.report / "table.md", text + "\n")
     return 1 if any(c.get("failed") for c in cells) else 0
 
