@@ -17,8 +17,8 @@ What it does:
    a killed run resumes where it stopped.
 4. Prints the table of normalised returns (agent - random) / (expert - random) on the env's reward: mean and
    [min, max] over seeds, and the mean training wall time, irl-gym beside imitation, with the bar per row (irl-gym's
-   mean within imitation's range or above it, and its wall time not above imitation's); ``--report`` writes it as
-   Markdown and ``results.json``.
+   mean within imitation's range or above it, and its wall time not above imitation's); ``--report`` writes its rows
+   and every cell's returns and timings as ``results.json``.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from crosscheck.imitation_settings import SETTINGS  # noqa: E402
 from crosscheck.peer import DEFAULT_VENV, ensure_venv, venv_python  # noqa: E402
 
 from irl_gym.agents import load_agent  # noqa: E402
-from irl_gym.atomic import write_json_atomic, write_text_atomic  # noqa: E402
+from irl_gym.atomic import write_json_atomic  # noqa: E402
 from irl_gym.envspec import make_env  # noqa: E402
 from irl_gym.recording import record_demos  # noqa: E402
 from irl_gym.sb3 import evaluate  # noqa: E402
@@ -163,7 +163,7 @@ def main() -> int:
     p.add_argument("--venv", type=pathlib.Path, default=DEFAULT_VENV, help="imitation 1.0.1's venv (built if missing)")
     p.add_argument("--workers", type=int, default=2, help="cells run at a time (each one process, one thread)")
     p.add_argument("--quick", action="store_true", help="budgets cut to a smoke test (the table is then not a result)")
-    p.add_argument("--report", type=pathlib.Path, default=None, help="write the table (Markdown) and results.json into this folder")
+    p.add_argument("--report", type=pathlib.Path, default=None, help="write results.json (the rows, each cell's returns and timings) into this folder")
     p.add_argument("--table-only", action="store_true", help="tabulate the finished cells only (train nothing)")
     args = p.parse_args()
     bad = [e for e in args.envs if e not in SETTINGS]
@@ -192,7 +192,6 @@ def main() -> int:
                 "retrain_cpu_s", "error")
         small = [{k: c[k] for k in keep if k in c} for c in cells]  # the settings are in imitation_settings.py
         write_json_atomic(args.report / "results.json", {"baselines": bases, "rows": rs, "cells": small, "quick": args.quick})
-        write_text_atomic(args.report / "table.md", text + "\n")
     return 1 if any(c.get("failed") for c in cells) else 0
 
 
