@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 
 
@@ -65,8 +66,8 @@ class EpisodeEnd:
 
 
 def act(policy: Any, obs: Any, env: Any) -> Any:
-    """The action of ``policy`` at ``obs``: ``predict(obs, deterministic=True)`` (a size-1 array as a scalar),
-    else ``policy(obs, env)``.
+    """The action of ``policy`` at ``obs``: ``predict(obs, deterministic=True)`` (a size-1 array as a scalar, except
+    in a Box action space, where it keeps the space's shape: Pendulum's ``(1,)``), else ``policy(obs, env)``.
 
     Example:
         >>> act(lambda obs, env: obs * 2, 3, None)
@@ -74,6 +75,9 @@ def act(policy: Any, obs: Any, env: Any) -> Any:
     """
     if hasattr(policy, "predict"):  # SB3 model, BCPolicy
         action, _ = policy.predict(obs, deterministic=True)
+        space = getattr(env, "action_space", None)
+        if isinstance(space, gym.spaces.Box):
+            return np.asarray(action, dtype=space.dtype).reshape(space.shape)
         return action.item() if isinstance(action, np.ndarray) and action.size == 1 else action
     return policy(obs, env)
 

@@ -70,3 +70,18 @@ def test_bc_continuous_actions(tmp_path):
 def test_bc_rejects_empty():
     with pytest.raises(ValueError, match="at least one episode"):
         train_bc(demos.Demonstrations((), gym.spaces.Discrete(2), gym.spaces.Discrete(2)))
+
+
+def test_a_box_policy_acts_in_the_action_space_shape(tmp_path):
+    """Pendulum's actions are (1,) arrays: a predicted size-1 action must keep that shape (not become a scalar)."""
+    import numpy as np
+
+    from irl_gym import demos as demos_mod
+    from irl_gym.bc import BCConfig, train_bc
+    from irl_gym.recording import record_demos
+    from irl_gym.sb3 import evaluate
+
+    record_demos("Pendulum-v1", "irl_gym.envs.experts:pendulum", episodes=2, seed=0, out=tmp_path / "d")
+    policy = train_bc(demos_mod.load(tmp_path / "d"), BCConfig(hidden=(16,), max_epochs=2))
+    res = evaluate(policy, {"id": "Pendulum-v1", "kwargs": {}}, episodes=1, seed=100)
+    assert res["episode_length"]["per_episode"] == [200.0] and np.isfinite(res["env_return"]["mean"])
