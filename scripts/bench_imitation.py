@@ -3,6 +3,7 @@ preference comparisons on the same expert demos, envs and env-step budgets, seed
 
     python scripts/bench_imitation.py [--envs CartPole-v1 MountainCar-v0 Pendulum-v1] [--algos bc dagger ...]
         [--seeds 0 1 2] [--out runs/bench-imitation] [--workers 2] [--quick] [--report docs/experiments/...]
+        [--resume-from docs/experiments/.../results.json] [--table-only]
 
 What it does:
 
@@ -101,6 +102,27 @@ def run_cell(toolkit: str, env_id: str, algo: str, seed: int, out: pathlib.Path,
     return json.loads(path.read_text())
 
 
+def restore_cells(results: pathlib.Path, out: pathlib.Path, quick: bool) -> int:
+    """Write an earlier report's cells back as finished cell files (those not already there), so a run on a new
+    machine resumes from them. The report must be of the same kind (``--quick`` or full)."""
+    try:
+        rep = json.loads(results.read_text())
+        cells = rep["cells"]
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"--resume-from: {results} is not a bench_imitation results.json ({e})")
+    if bool(rep.get("quick")) != quick:
+        raise SystemExit(f"--resume-from: {results} holds {'quick' if rep.get('quick') else 'full'} cells; "
+                         f"this run is {'quick' if quick else 'full'}")
+    n = 0
+    for c in cells:
+        path = out / c["env"] / c["toolkit"] / f"{c['algo']}-seed{c['seed']}.json"
+        if not path.is_file() and not c.get("failed"):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(path, c)
+            n += 1
+    return n
+
+
 def normalised(returns, base: dict) -> float:
     lo, hi = float(np.mean(base["random"])), float(np.mean(base["expert"]))
     return (float(np.mean(returns)) - lo) / (hi - lo)
@@ -165,6 +187,8 @@ def main() -> int:
     p.add_argument("--quick", action="store_true", help="budgets cut to a smoke test (the table is then not a result)")
     p.add_argument("--report", type=pathlib.Path, default=None, help="write results.json (the rows, each cell's returns and timings) into this folder")
     p.add_argument("--table-only", action="store_true", help="tabulate the finished cells only (train nothing)")
+    p.add_argument("--resume-from", type=pathlib.Path, default=None, metavar="RESULTS_JSON",
+                   help="restore the finished cells of an earlier report's results.json (a new machine resumes there)")
     args = p.parse_args()
     bad = [e for e in args.envs if e not in SETTINGS]
     if bad:
@@ -172,6 +196,8 @@ def main() -> int:
     if "imitation" in args.toolkits and not args.table_only:
         ensure_venv(args.venv)
     out = args.out / ("quick" if args.quick else "full")
+    if args.resume_from is not None:
+        print(f"restored {restore_cells(args.resume_from, out, args.quick)} cells from {args.resume_from}")
     bases = {e: prepare_env(e, out) for e in args.envs}
     jobs = [(tk, e, a, s) for s in args.seeds for e in args.envs for a in args.algos for tk in args.toolkits]
     t0 = time.time()

@@ -71,20 +71,29 @@ def test_record_metrics_learn_pipeline(tmp_path):
     assert "front_closeness" in res.output and "training curve" in res.output, res.output
     reward = load_reward(tmp_path / "r.npz")
     assert reward.feature_map["kind"] == "highway_style"  # --features auto: the style map for highway demos
-    assert json.loads((tmp_path / "r.json").read_text())["algo"] == "mmp"
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["algo"] == "mmp"
+    # the diagnostic (on by default for highway): the style's expert from held-out seeds 100.., the planner, the demos
+    diag = rep["diagnostic"]
+    assert diag["reference"] == "expert:aggressive" and diag["seeds"] == list(range(100, 110))
+    assert {"expert:aggressive", "demos", "planner", "model"} <= set(diag["sources"])
+    assert diag["verdict"] in ("ok", "reward_prefers_wrong_behaviour", "planner_cannot_reach", "candidates_miss_behaviour")
+    assert "Feature expectations per step" in res.output and "learned return / step" in res.output
     assert reward.crash_reward is not None  # crashes infeasible by default: the file carries the crash value
     res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "s.npz"), "--candidates", "4", "--rounds", "0",
-                              "--no-cache", "--features", "recorded", "--crash", "absorbing"])
+                              "--no-cache", "--features", "recorded", "--crash", "absorbing", "--no-diagnose"])
     assert res.exit_code == 0, res.output
     plain = load_reward(tmp_path / "s.npz")
     assert plain.feature_map["kind"] == "highway" and "braking" in plain.feature_names and plain.crash_reward is None
     assert "headway_1" in reward.feature_names
     res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "p.npz"), "--candidates", "4", "--rounds", "0",
-                              "--no-cache", "--policy-candidates", "expert:tailgating"])
+                              "--no-cache", "--policy-candidates", "expert:tailgating", "--no-diagnose"])
     assert res.exit_code == 0, res.output
     assert "policy candidate expert:tailgating: 2 drives" in res.output, res.output
     assert json.loads((tmp_path / "p.json").read_text())["policy_candidates"][0]["drives"] == 2
-    for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes"), ("--policy-candidates", "nowhere")):
+    assert "diagnostic" not in json.loads((tmp_path / "p.json").read_text())
+    for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes"), ("--policy-candidates", "nowhere"),
+                        ("--diagnose-agent", "nowhere-else")):
         res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
         assert res.exit_code != 0 and value in res.output
         assert not (tmp_path / "x.npz").exists()

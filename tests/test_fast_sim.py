@@ -15,10 +15,10 @@ from irl_gym.highway import fastsim
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.fastsim import FastIDMVehicle, FastMDPVehicle, FastRoad, is_accelerated
 from irl_gym.highway.fastsim.check import compare, diff
-from irl_gym.highway.fastsim.numerics import check_numerics
+from irl_gym.highway.fastsim import numerics
 from irl_gym.highway.fastsim.road import closest_lane, collision_pairs
 
-pytestmark = pytest.mark.skipif(bool(check_numerics()) or highway_env.__version__ != fastsim.VERIFIED_VERSION,
+pytestmark = pytest.mark.skipif(highway_env.__version__ != fastsim.VERIFIED_VERSION,
                                 reason="fast simulation not available here (it falls back to stock)")
 
 SHORT = {"duration": 10}
@@ -84,12 +84,26 @@ def test_version_mismatch_falls_back_to_stock_with_a_warning(monkeypatch):
     assert not is_accelerated(env) and type(env.unwrapped.road) is Road
 
 
-def test_numerics_mismatch_falls_back_to_stock_with_a_warning(monkeypatch):
-    monkeypatch.setattr(fastsim, "check_numerics", lambda: ("sin",))
-    with pytest.warns(RuntimeWarning, match="sin"):
+def test_a_numerics_mismatch_calls_numpy_for_that_operation_only(monkeypatch):
+    """Where math and numpy differ in a bit (numpy's AVX-512 loops), that operation is numpy's own call, the rest
+    stay on floats, and the layer stays on (the bit-identity tests above run with whatever this machine needs)."""
+    import math
+
+    numerics.scalar_ops.cache_clear()
+    try:
+        monkeypatch.setattr(numerics, "check_numerics", lambda: ("arcsin", "dot"))
+        ops = numerics.scalar_ops()
+        assert ops.fallbacks == ("arcsin", "dot") and ops.sin is math.sin and ops.asin is not math.asin
+        x = 0.3
+        assert ops.asin(x) == float(np.arcsin(x)) and type(ops.asin(x)) is float
+        assert ops.dot2(1.5, -2.0, 0.25, 3.0) == float(np.dot(np.array([1.5, -2.0]), np.array([0.25, 3.0])))
+    finally:
+        numerics.scalar_ops.cache_clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         env = fastsim.accelerate(gym.make("highway-fast-v0"))
     env.reset(seed=0)
-    assert not is_accelerated(env)
+    assert is_accelerated(env)
 
 
 def test_fast_simulation_false_warns_nothing(monkeypatch):

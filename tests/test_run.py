@@ -3,9 +3,7 @@
 import json
 
 import numpy as np
-
 import pytest
-
 from typer.testing import CliRunner
 
 from irl_gym.cli import app
@@ -49,6 +47,13 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
     assert "nearest expert" in report and "tailgating/irl-maxent" in report and "signed 95 % CI, paired over seeds" in report
     assert "the planner agents 2 and 1; 2 SB3 seeds per reward)" in report
     assert "each key metric within 20 % of the expert's, collision rate ≤ 0.10." in report
+    # the diagnostic of the reward: the expert, the demos, the planner and both SB3 agents from the planner's seeds
+    diag = results["diagnostic"]["tailgating/maxent"]
+    assert diag["seeds"] == [100, 101] and {"expert:tailgating", "demos", "planner", "model"} <= set(diag["sources"])
+    assert sum(k.startswith("agent:") for k in diag["sources"]) == 2
+    planner_row = results["styles"]["agents"]["tailgating/planner-maxent"]
+    assert diag["sources"]["planner"]["metrics"]["time_behind"] == pytest.approx(planner_row["metrics"]["time_behind"]["mean"])
+    assert "## Diagnostic: the learned rewards against their style" in report and "learned return / step" in report
     assert "### Across SB3 seeds (default traffic)" in report and f"| tailgating/irl-maxent | 0, 1 | {summary['nearest_own']}/2 |" in report
     assert "(reward scale huber; gamma 0.9; demos in the replay buffer; crash risk 0.2)" in report
     assert set(results["weights"]["tailgating"]["maxent"]) >= {"speed", "front_closeness", "collision"}

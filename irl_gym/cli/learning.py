@@ -69,6 +69,10 @@ def learn(
     comparisons: Optional[int] = typer.Option(None, min=0, help="preferences: synthetic oracle queries in total (default 200; 0 with --preferences: learn from those labels alone)."),
     fragment_length: Optional[int] = typer.Option(None, min=1, help="preferences: steps per trajectory fragment (default 50; a --preferences file's own length must match)."),
     preferences: Optional[pathlib.Path] = typer.Option(None, help="preferences: labelled fragment pairs (a .npz in the preferences file format, e.g. from people) to learn from beside the oracle's."),
+    diagnose: bool = typer.Option(True, "--diagnose/--no-diagnose", help="highway maxent/mmp: after learning, compare the demonstrated style's expert (held-out seeds; the demos themselves when the dataset names no style), the planner under the learned reward and --diagnose-agent agents: learned return, feature expectations, style metrics, held-out likelihood, and which of three failures shows (JSON key 'diagnostic')."),
+    diagnose_episodes: int = typer.Option(10, min=1, help="highway: held-out starts of the diagnostic (seeds --diagnose-seed, +1, ...)."),
+    diagnose_seed: int = typer.Option(100, min=0, help="highway: first held-out reset seed of the diagnostic."),
+    diagnose_agent: list[pathlib.Path] = typer.Option([], "--diagnose-agent", help="highway: an agent directory (e.g. an SB3 agent trained on this reward; repeatable) that the diagnostic also drives."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
     """Learn a reward from demonstrations: trajectory-level MaxEnt or MMP over candidate sets (highway-env and any
@@ -96,11 +100,12 @@ def learn(
         if has_finite_model(env):
             _learn_tabular(d, env, algo.value, out)
             return
-    for a in policy_candidates:
-        try:
-            read_agent(a)
-        except (OSError, ValueError) as e:
-            raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint="--policy-candidates") from None
+    for hint, agents in (("--policy-candidates", policy_candidates), ("--diagnose-agent", diagnose_agent)):
+        for a in agents:
+            try:
+                read_agent(a)
+            except (OSError, ValueError) as e:
+                raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint=hint) from None
     try:
         cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
                           cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,
@@ -112,10 +117,32 @@ def learn(
     model, report = learn_reward(d, cfg, progress=True)
     if not is_highway_env(env_id):
         model.env = report.env_config
+    body = json.loads(report.to_json())
+    if diagnose and is_highway_env(env_id):
+        body["diagnostic"] = _diagnose(model, d, cfg, report, diagnose_episodes, diagnose_seed, diagnose_agent)
     path = model.save(out)
-    report_path = write_text_atomic(path.with_suffix(".json"), report.to_json())
+    report_path = write_text_atomic(path.with_suffix(".json"), json.dumps(body, indent=2))
     _print_report(model, report, algo.value)
+    if "diagnostic" in body:
+        from irl_gym.highway.diagnostic import format_diagnostic  # lazy: the highway domain
+
+        console.print("[bold]diagnostic[/]: where the learned reward's behaviour differs from the demonstrated style")
+        console.print(format_diagnostic(body["diagnostic"]), markup=False, highlight=False)
     console.print(f"[green]wrote[/] {path} and {report_path}")
+
+
+def _diagnose(model, d, cfg: LearnConfig, report, episodes: int, first_seed: int, agents) -> dict:
+    """The highway diagnostic of a just-learned reward (:func:`irl_gym.highway.diagnostic.diagnose`) with the
+    learner's traffic, candidates and cache, and the run's planner evaluation settings (beam 3, reserve 2)."""
+    from irl_gym.highway.diagnostic import diagnose, style_of  # lazy: the highway domain
+
+    style = style_of(d)
+    console.print(f"diagnostic: the planner under the learned reward against "
+                  + (f"the {style} expert from held-out seeds {first_seed}..{first_seed + episodes - 1}" if style
+                     else "the demos from their own seeds (the dataset names no style)"))
+    return diagnose(model, style=style, demos=d, seeds=range(first_seed, first_seed + episodes) if style else None,
+                    env_config=report.env_config, agents=[str(a) for a in agents], crash=cfg.crash or "infeasible",
+                    candidates=cfg.candidates, seed=cfg.seed, workers=cfg.workers, cache_dir=cfg.cache_dir)
 
 
 def _features_option(features: str, d, env_id: str | None) -> dict | None:

@@ -44,6 +44,7 @@ def run(
     rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: 0.25 for the default sizes; the reward's crash_reward (q = 1/2) with --quick and --full."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
+    diagnose: bool = typer.Option(True, "--diagnose/--no-diagnose", help="With the planner: the report's diagnostic of each learned reward (the expert, the demos, the planner and the SB3 agents side by side: learned return, feature expectations, style metrics, held-out likelihood)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
     backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " The SB3 agents train as tasks of N_ENVS CPUs each, rollouts, plans and evaluations as tasks of one; the report is written here."),
     ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
@@ -56,7 +57,7 @@ def run(
     use_backend(backend, ray_address)
     styles = STYLES if style == StyleOrAll.all else (style.value,)
     algos = ("maxent", "mmp") if algo == AlgoOrAll.all else (algo.value,)
-    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds)
+    kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds, diagnose=diagnose)
     if rl_steps is not None:
         kw["rl_steps"] = rl_steps
     if rl_algo is not None:

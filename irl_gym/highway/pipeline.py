@@ -31,6 +31,7 @@ from irl_gym.bc import BCConfig, train_bc
 from irl_gym.highway.agents import agent_env_config, evaluate_agent, horizon_of, load_policy, observation_of, save_bc_agent
 from irl_gym.highway.bar import key_metric_error, key_metric_rel_diff_ci95, meets_bar, seed_summary
 from irl_gym.highway.comparison import STYLE_KEYS, nearest_expert
+from irl_gym.highway.diagnostic import diagnose
 from irl_gym.highway.experts import STYLES
 from irl_gym.highway.metrics import metrics_to_json, none_if_nan, style_metrics
 from irl_gym.highway.planner_eval import OpenLoop, plan_actions, planner_episodes
@@ -92,6 +93,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     evaluate_stage(cfg, configs, state, progress=progress, log=log)
     if cfg.planner_agents:
         planner_stage(cfg, configs, state, progress=progress, log=log)
+    diagnostics = diagnostic_stage(cfg, work, state, log=log) if cfg.planner_agents and cfg.diagnose else {}
     results: dict[str, Any] = {"config": asdict(cfg), "styles": {}, "shift": {}}
     for cname, block in tables_stage(cfg, state).items():
         if cname == "default":
@@ -102,7 +104,7 @@ def run(out: str | os.PathLike, config: RunConfig | None = None, *, progress: bo
     gifs = pictures_stage(cfg, out, state)
     state.tick("report", t0)
     state.timings["total"] = time.perf_counter() - t_start
-    results |= {"weights": state.weights, "gifs": gifs, "timings_s": state.timings}
+    results |= {"weights": state.weights, "gifs": gifs, "timings_s": state.timings, "diagnostic": diagnostics}
     write_json_atomic(out / "results.json", results, default=_json_default)
     write_report(out, results, state.evals, state.agents)
     return results
@@ -238,13 +240,36 @@ def planner_stage(cfg: RunConfig, configs: dict, state: RunState, *, progress: b
             log(f"[{style}] planner under the {algo} reward, {cname} traffic ({n_ep} seeds)")
             eps = planner_episodes(reward, range(cfg.eval_seed, cfg.eval_seed + n_ep), env_config=ecfg,
                                    horizon=horizon_of(ecfg), beam=cfg.planner_beam, reserve=cfg.planner_reserve,
-                                   crash=cfg.learn.crash, workers=cfg.workers, progress=progress)
+                                   crash=cfg.learn.crash, workers=cfg.workers, progress=progress,
+                                   cache_dir=str(default_cache_dir()))
             state.evals[cname][f"{style}/planner-{algo}"] = {"metrics": style_metrics(eps),
                                                            "env_return": (float(sum(e.rewards.sum() for e in eps) / len(eps)),)}
     for key in state.rewards:
         style, algo = key.split("/")
         state.agents[style].setdefault(f"planner-{algo}", None)
     state.tick("planner", t0)
+
+
+def diagnostic_stage(cfg: RunConfig, work: pathlib.Path, state: RunState, *, log) -> dict[str, dict]:
+    """Per learned reward, :func:`irl_gym.highway.diagnostic.diagnose` in the default traffic: the style's expert,
+    the planner under the reward (its plans from the planner stage, through the cache) and the SB3 agents trained
+    on it, from the planner's held-out seeds; the training demos in-sample."""
+    t0 = time.perf_counter()
+    out = {}
+    n_ep = cfg.planner_episodes or cfg.eval_episodes
+    for key, reward in state.rewards.items():
+        style, algo = key.split("/")
+        log(f"[{style}] diagnostic of the {algo} reward ({n_ep} held-out seeds)")
+        agents = [str(adir) for label, adir in state.agents[style].items()
+                  if adir is not None and label.startswith(f"irl-{algo}")]
+        out[key] = diagnose(reward, style=style, demos=demos_mod.load(work / f"demos-{style}"),
+                            seeds=range(cfg.eval_seed, cfg.eval_seed + n_ep), env_config=cfg.env_config,
+                            horizon=horizon_of(cfg.env_config), agents=agents, planner_beam=cfg.planner_beam,
+                            planner_reserve=cfg.planner_reserve, crash=cfg.learn.crash or "infeasible",
+                            candidates=cfg.learn.candidates, seed=cfg.seed, workers=cfg.workers,
+                            cache_dir=str(default_cache_dir()))
+    state.tick("diagnostic", t0)
+    return out
 
 
 def tables_stage(cfg: RunConfig, state: RunState) -> dict[str, dict]:

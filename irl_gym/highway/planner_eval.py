@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from irl_gym.parallel import parallel_map
+from irl_gym.trajectory.rollout import cached_map
 from irl_gym.rewards import LinearReward, RewardModel
 from irl_gym.highway.domain import HIGHWAY
-from irl_gym.highway.planner import plan
 from irl_gym.highway.metrics import rollout_episodes
 from irl_gym.highway.env import make_highway_env
 from irl_gym.trajectory.maxent import demo_ranks, log_likelihoods
@@ -36,26 +35,28 @@ class OpenLoop:
 
 
 def plan_actions(reward: RewardModel, seeds, *, env_config: dict | None, horizon: int, beam: int = 3,
-                 reserve: int = 0, crash: str = "absorbing", workers: int = 1, progress: bool = False) -> list[list[int]]:
+                 reserve: int = 0, crash: str = "absorbing", workers: int = 1, progress: bool = False,
+                 cache_dir: str | None = None) -> list[list[int]]:
     """Beam-search plans (action lists) under ``reward`` (cost = -reward) from each seed (``reserve``: safe
     nodes kept beside the beam; ``crash``: ``"absorbing"`` or ``"infeasible"``; see
-    :mod:`irl_gym.highway.planner`)."""
+    :mod:`irl_gym.highway.planner`). ``cache_dir``: read and write the plans in the candidate cache (a plan is
+    a function of its job: the same reward, seed and settings give the same plan)."""
     if reward.feature_map is None:
         raise ValueError("planner evaluation needs a reward with its feature-map config")
     jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(s), "options": None, "features": reward.feature_map,
              "horizon": int(horizon), "reward": reward.to_dict(), "beam": beam}
             | ({"reserve": int(reserve)} if reserve else {}) | ({"crash": crash} if crash != "absorbing" else {})
             for s in seeds]
-    return [t.actions.tolist() for t in parallel_map(plan, jobs, workers=workers, progress=progress, desc="plan", unit="plan")]
+    return [t.actions.tolist() for t in cached_map("plans", jobs, cache_dir, workers=workers, progress=progress, desc="plan", unit="plan")]
 
 
 def planner_episodes(reward: RewardModel, seeds, *, env_config: dict | None = None, horizon: int = 30,
                      beam: int = 3, reserve: int = 0, crash: str = "absorbing", workers: int = 1,
-                     progress: bool = False) -> list:
+                     progress: bool = False, cache_dir: str | None = None) -> list:
     """Measured episodes of the planner driving under ``reward`` from each seed."""
 
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=horizon, beam=beam, reserve=reserve,
-                         crash=crash, workers=workers, progress=progress)
+                         crash=crash, workers=workers, progress=progress, cache_dir=cache_dir)
     env = make_highway_env(env_config)
     out = []
     for s, acts in zip(seeds, plans):

@@ -94,6 +94,14 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
             lines += [f"### Across SB3 seeds ({cname})", "", seeds_table(block["seeds"]), ""]
     for cname, ev in evals.items():
         lines += [f"## Style metrics — {cname}", "", metrics_to_markdown({k: v["metrics"] for k, v in ev.items()}), ""]
+    if results.get("diagnostic"):
+        from irl_gym.highway.diagnostic import format_diagnostic  # the diagnostic imports the planner
+
+        lines += ["## Diagnostic: the learned rewards against their style", "",
+                  "Per learned reward: the style's expert, the training demos, the planner under the reward and the SB3 "
+                  "agents trained on it, from the same held-out starts (features: the 8 with the planner's largest error).", ""]
+        for key, diag in results["diagnostic"].items():
+            lines += [f"### {key}", "", format_diagnostic(diag, max_features=8), ""]
     lines += ["## Learned reward weights (reward = −cost, per step)", ""]
     for style, per_algo in results["weights"].items():
         algos = list(per_algo)

@@ -49,6 +49,8 @@ class RunConfig:
         rl_demos: prefill each DQN's replay buffer with its style's demos.
         rl_seeds: SB3 agents per learned reward, at seeds ``seed, seed + 1, ...`` (see :func:`agent_label`).
         planner_agents: also drive the beam-search planner with each learned reward.
+        diagnose: with the planner agents, the diagnostic of each learned reward in the report
+            (:func:`irl_gym.highway.diagnostic.diagnose`).
         planner_beam / planner_reserve: the evaluation planner's beam and safe reserve.
         planner_episodes / planner_shift_episodes: its held-out episodes (``None``: ``eval_episodes`` /
             ``shift_episodes``).
@@ -68,6 +70,7 @@ class RunConfig:
     rl_demos: bool = False
     rl_seeds: int = 1
     planner_agents: bool = True
+    diagnose: bool = True
     planner_beam: int = 3
     planner_reserve: int = 2
     planner_episodes: int | None = None

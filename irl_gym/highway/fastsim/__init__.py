@@ -17,9 +17,11 @@ step (``tests/test_fast_sim.py``, ``scripts/check_fast_sim.py``); stock and fast
 exact (the reset hook and the swapped classes are ordinary instance state; the per-frame tables only live
 inside ``Road.act``).
 
-The layer is verified against highway-env :data:`VERIFIED_VERSION`; on another version, or where this
-machine's numpy and :mod:`math` disagree in a bit (:func:`~irl_gym.highway.fastsim.numerics.check_numerics`),
-:func:`accelerate` warns and leaves the env stock. Scenes it does not know (other lane shapes, other vehicle
+The layer is verified against highway-env :data:`VERIFIED_VERSION`; on another version :func:`accelerate` warns
+and leaves the env stock. Where this machine's numpy and :mod:`math` disagree in a bit (numpy's AVX-512 loops,
+a BLAS ``ddot`` with fused multiply-adds; :func:`~irl_gym.highway.fastsim.numerics.check_numerics`), those
+operations call numpy as highway-env does (:func:`~irl_gym.highway.fastsim.numerics.scalar_ops`) and the rest
+stay on floats. Scenes it does not know (other lane shapes, other vehicle
 classes, obstacles, ``neighbour_vehicles_connected_lanes``, ``show_trajectories``) stay stock too.
 
 Example:
@@ -37,7 +39,6 @@ import warnings
 import highway_env
 from highway_env.road.road import Road
 
-from irl_gym.highway.fastsim.numerics import check_numerics
 from irl_gym.highway.fastsim.road import FastRoad, attach_geometry
 from irl_gym.highway.fastsim.vehicles import FAST_OF, FAST_TYPES, FastIDMVehicle, FastMDPVehicle, speed_up_vehicles
 
@@ -49,13 +50,13 @@ VERIFIED_VERSION = "1.12.2"
 
 
 def supported(warn: bool = True) -> bool:
-    """Whether the layer may be used here: highway-env is :data:`VERIFIED_VERSION` and the float substitutions
-    reproduce numpy's bits. Otherwise (with ``warn``) issues a ``warnings.warn`` that says why."""
+    """Whether the layer may be used here: highway-env is :data:`VERIFIED_VERSION`. Otherwise (with ``warn``)
+    issues a ``warnings.warn`` that says why. (Float substitutions that do not reproduce numpy's bits here
+    are replaced by numpy calls, :func:`~irl_gym.highway.fastsim.numerics.scalar_ops`; they do not switch the
+    layer off.)"""
     version = getattr(highway_env, "__version__", None)
     if version != VERIFIED_VERSION:
         reason = f"highway-env {version} is installed; the fast simulation is verified against {VERIFIED_VERSION}"
-    elif check_numerics():
-        reason = f"math and numpy differ in the last bits here ({', '.join(check_numerics())})"
     else:
         return True
     if warn:

@@ -6,14 +6,17 @@ highway-env computes its vehicle models with numpy on scalars (``np.clip``, ``np
 are not: numpy dispatches to its own SIMD implementations on some CPUs (AVX-512 SVML), which may differ from
 libm in the last ulp, and a BLAS ``ddot`` may fuse multiply-adds. :func:`check_numerics` therefore compares,
 on this machine and this numpy, every substitution the fast simulation makes on random inputs in the ranges
-it meets (headings, steering and slip angles, IDM speed ratios and exponents, positions): the layer is only
-switched on where all of them agree to the bit.
+it meets (headings, steering and slip angles, IDM speed ratios and exponents, positions), and
+:func:`scalar_ops` gives the fast simulation, per operation, the :mod:`math` version where it agrees to the bit
+and highway-env's own numpy call on the scalar where it does not (e.g. ``tan``, ``arctan``, ``arcsin``,
+``power``, ``dot`` and ``norm`` on an AVX-512 machine): exact everywhere, fast where the machine allows.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import types
 
 import numpy as np
 
@@ -100,3 +103,46 @@ def check_numerics() -> tuple[str, ...]:
     Runs once per process (about 0.1 s) and is cached.
     """
     return tuple(_mismatches())
+
+
+def _np_dot2(ax: float, ay: float, bx: float, by: float) -> float:
+    return float(np.dot(np.array([ax, ay]), np.array([bx, by])))
+
+
+def _np_norm2(x: float, y: float) -> float:
+    return float(np.linalg.norm(np.array([x, y])))
+
+
+def _np_wrap_to_pi(x: float) -> float:
+    return float(((x + np.pi) % (2 * np.pi)) - np.pi)
+
+
+@functools.lru_cache(maxsize=1)
+def scalar_ops() -> types.SimpleNamespace:
+    """The scalar operations of the fast simulation, each the :mod:`math` / plain-float version where
+    :func:`check_numerics` finds it reproduces numpy's bits here, else the numpy call highway-env makes:
+    ``sin, cos, tan, atan, asin, sqrt, power(x, y), square(x)`` (``np.power(x, 2)``), ``dot2(ax, ay, bx, by)``
+    (``np.dot`` of two 2-vectors), ``norm2(x, y)`` (``np.linalg.norm`` of a 2-vector) and ``wrap_to_pi``.
+    ``fallbacks`` names the operations that use numpy.
+
+    Example:
+        >>> ops = scalar_ops()
+        >>> ops.dot2(1.0, 2.0, 3.0, 4.0), ops.norm2(3.0, 4.0)
+        (11.0, 5.0)
+    """
+    bad = set(check_numerics())
+    pick = lambda name, fast, exact: exact if name in bad else fast  # noqa: E731
+    return types.SimpleNamespace(
+        sin=pick("sin", math.sin, lambda x: float(np.sin(x))),
+        cos=pick("cos", math.cos, lambda x: float(np.cos(x))),
+        tan=pick("tan", math.tan, lambda x: float(np.tan(x))),
+        atan=pick("arctan", math.atan, lambda x: float(np.arctan(x))),
+        asin=pick("arcsin", math.asin, lambda x: float(np.arcsin(x))),
+        sqrt=pick("sqrt", math.sqrt, lambda x: float(np.sqrt(x))),
+        power=pick("power", lambda x, y: x ** y, lambda x, y: float(np.power(x, y))),
+        square=pick("power2", lambda x: x * x, lambda x: float(np.power(x, 2))),
+        dot2=pick("dot", lambda ax, ay, bx, by: ax * bx + ay * by, _np_dot2),
+        norm2=pick("norm", lambda x, y: math.sqrt(x * x + y * y), _np_norm2),
+        wrap_to_pi=pick("wrap_to_pi", wrap_to_pi, _np_wrap_to_pi),
+        fallbacks=tuple(sorted(bad)),
+    )

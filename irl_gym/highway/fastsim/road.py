@@ -23,7 +23,9 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road
 from highway_env.vehicle.objects import Landmark, RoadObject
 
-from irl_gym.highway.fastsim.numerics import wrap_to_pi
+from irl_gym.highway.fastsim.numerics import scalar_ops
+
+_norm2, wrap_to_pi = scalar_ops().norm2, scalar_ops().wrap_to_pi
 
 FAST_TYPES: set[type] = set()
 """Registry of the fast vehicle classes (:mod:`irl_gym.highway.fastsim.vehicles` adds its own)."""
@@ -246,6 +248,6 @@ def _collide(a, b, dt: float) -> None:
     ax, ay = a.position.tolist()
     bx, by = b.position.tolist()
     dx, dy = bx - ax, by - ay
-    if math.sqrt(dx * dx + dy * dy) > (a.diagonal + b.diagonal) / 2 + a.speed * dt:
+    if _norm2(dx, dy) > (a.diagonal + b.diagonal) / 2 + a.speed * dt:
         return  # _is_colliding returns (False, False, 0): no impact, no crash, no hit
     a.handle_collisions(b, dt)

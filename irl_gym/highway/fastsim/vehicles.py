@@ -14,8 +14,6 @@ road without the fast lane list, or ``record_history``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
@@ -23,9 +21,12 @@ from highway_env.vehicle.controller import ControlledVehicle, MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 from highway_env.vehicle.objects import RoadObject
 
-from irl_gym.highway.fastsim.numerics import clip, not_zero, wrap_to_pi
+from irl_gym.highway.fastsim.numerics import clip, not_zero, scalar_ops
 from irl_gym.highway.fastsim.road import FAST_TYPES, closest_lane
 
+_OPS = scalar_ops()
+_sin, _cos, _tan, _atan, _asin, _sqrt = _OPS.sin, _OPS.cos, _OPS.tan, _OPS.atan, _OPS.asin, _OPS.sqrt
+_power, _square, _dot2, wrap_to_pi = _OPS.power, _OPS.square, _OPS.dot2, _OPS.wrap_to_pi
 _F64 = np.float64
 _QUARTER_PI = np.pi / 4
 
@@ -64,11 +65,11 @@ class _FastVehicle:
         speed = self.speed
         lateral = self.position.tolist()[1] - g.sy
         lateral_speed_command = -self.KP_LATERAL * lateral
-        heading_command = math.asin(clip(lateral_speed_command / not_zero(speed), -1, 1))
+        heading_command = _asin(clip(lateral_speed_command / not_zero(speed), -1, 1))
         heading_ref = g.heading + clip(heading_command, -_QUARTER_PI, _QUARTER_PI)
         heading_rate_command = self.KP_HEADING * wrap_to_pi(heading_ref - float(self.heading))
-        slip_angle = math.asin(clip(self.LENGTH / 2 / not_zero(speed) * heading_rate_command, -1, 1))
-        steering_angle = math.atan(2 * math.tan(slip_angle))
+        slip_angle = _asin(clip(self.LENGTH / 2 / not_zero(speed) * heading_rate_command, -1, 1))
+        steering_angle = _atan(2 * _tan(slip_angle))
         return float(clip(steering_angle, -self.MAX_STEERING_ANGLE, self.MAX_STEERING_ANGLE))
 
     def _controlled_act(self) -> None:
@@ -84,17 +85,17 @@ class _FastVehicle:
         """``Vehicle.step``: integrate the kinematic bicycle model over ``dt`` [s], then update the lane."""
         self.clip_actions()
         action = self.action
-        beta = math.atan(1 / 2 * math.tan(action["steering"]))
+        beta = _atan(1 / 2 * _tan(action["steering"]))
         heading, speed = float(self.heading), self.speed
         position = self.position
         x, y = position.tolist()
-        position[0] = x + speed * math.cos(heading + beta) * dt
-        position[1] = y + speed * math.sin(heading + beta) * dt
+        position[0] = x + speed * _cos(heading + beta) * dt
+        position[1] = y + speed * _sin(heading + beta) * dt
         if self.impact is not None:
             self.position += self.impact
             self.crashed = True
             self.impact = None
-        self.heading = _F64(heading + speed * math.sin(beta) / (self.LENGTH / 2) * dt)
+        self.heading = _F64(heading + speed * _sin(beta) / (self.LENGTH / 2) * dt)
         self.speed += action["acceleration"] * dt
         self.on_state_update()
 
@@ -167,11 +168,11 @@ class FastIDMVehicle(IDMVehicle):
         if lane and lane.speed_limit is not None:
             ego_target_speed = clip(ego_target_speed, 0, lane.speed_limit)
         ratio = max(ego_vehicle.speed, 0) / abs(not_zero(ego_target_speed))
-        acceleration = self.COMFORT_ACC_MAX * (1 - ratio ** self.DELTA)
+        acceleration = self.COMFORT_ACC_MAX * (1 - _power(ratio, self.DELTA))
         if front_vehicle:
             d = ego_vehicle.lane_distance_to(front_vehicle)
             gap_ratio = self.desired_gap(ego_vehicle, front_vehicle) / not_zero(d)
-            acceleration -= self.COMFORT_ACC_MAX * (gap_ratio * gap_ratio)
+            acceleration -= self.COMFORT_ACC_MAX * _square(gap_ratio)
         return acceleration
 
     def desired_gap(self, ego_vehicle, front_vehicle=None, projected: bool = True) -> float:
@@ -181,12 +182,12 @@ class FastIDMVehicle(IDMVehicle):
         d0, tau = self.DISTANCE_WANTED, self.TIME_WANTED
         ab = -self.COMFORT_ACC_MAX * self.COMFORT_ACC_MIN
         heading, speed = float(ego_vehicle.heading), ego_vehicle.speed
-        c, s = math.cos(heading), math.sin(heading)
+        c, s = _cos(heading), _sin(heading)
         front_heading, front_speed = float(front_vehicle.heading), front_vehicle.speed
-        dvx = speed * c - front_speed * math.cos(front_heading)
-        dvy = speed * s - front_speed * math.sin(front_heading)
-        dv = dvx * c + dvy * s  # np.dot(ego.velocity - front.velocity, ego.direction)
-        return d0 + speed * tau + speed * dv / (2 * math.sqrt(ab))
+        dvx = speed * c - front_speed * _cos(front_heading)
+        dvy = speed * s - front_speed * _sin(front_heading)
+        dv = _dot2(dvx, dvy, c, s)  # np.dot(ego.velocity - front.velocity, ego.direction)
+        return d0 + speed * tau + speed * dv / (2 * _sqrt(ab))
 
 
 FAST_TYPES.update({FastIDMVehicle, FastMDPVehicle})  # the classes whose state the fast methods read directly
