@@ -92,6 +92,7 @@ def main(argv=None) -> int:
     seeds = list(range(*args.seeds))
     demo_seeds = args.demo_seeds or [None]
     (args.out / "cells").mkdir(parents=True, exist_ok=True)
+    (args.out / "rewards").mkdir(parents=True, exist_ok=True)
     env_cfg = None
     if args.demos_root is not None:
         env_cfg = env_config_of(demos_mod.load(args.demos_root / f"demos-{args.styles[0]}"))
@@ -115,6 +116,7 @@ def main(argv=None) -> int:
                 t0 = time.perf_counter()
                 reward, report = learn(d, cfg, progress=False)
                 t_learn = time.perf_counter() - t0
+                reward.save(args.out / "rewards" / (key.replace("/", "-") + ".npz"))
                 horizon = max(len(ep) for ep in d)
                 eps = planner_episodes(reward, seeds, env_config=env_cfg, horizon=horizon, beam=args.planner_beam,
                                        reserve=args.planner_reserve, crash=cfg.crash or "infeasible",

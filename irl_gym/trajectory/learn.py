@@ -100,6 +100,12 @@ class LearnConfig:
             each: the candidates of a proposal estimate what it proposes rather than add up, so a proposal that
             draws many near-copies of the demo no longer outweighs one that draws few, different trajectories.
             MMP has no normaliser and ignores it.
+        feature_tolerance: stop constraint generation on feature matching instead of a fixed count: after each
+            round's plans (or policy drives), when their feature expectations per step are within this (max over
+            features of ``|mean(phi_new) - mean(phi_demo)| / H``, paired by demo) of the demos', the current reward
+            is kept and no more rounds run; ``rounds`` is then the most rounds. ``None`` (default): always
+            ``rounds`` rounds. Each round's ``plan_feature_gap`` and ``plan_margin`` (the new trajectories'
+            learned return per step above their demos') are in the report's curves either way.
     """
 
     algo: str = "maxent"
@@ -128,6 +134,7 @@ class LearnConfig:
     policy_steps: int = 20_000
     policy_algo: str = "ppo"
     candidate_weights: str = "uniform"
+    feature_tolerance: float | None = None
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -151,6 +158,8 @@ class LearnConfig:
             raise ValueError(f"reserve must be ≥ 0, got {self.reserve}")
         if self.bc_proposals < 0 or self.policy_steps < 1:
             raise ValueError(f"bc_proposals ≥ 0 and policy_steps ≥ 1 required, got {self.bc_proposals}, {self.policy_steps}")
+        if self.feature_tolerance is not None and not self.feature_tolerance > 0:
+            raise ValueError(f"feature_tolerance must be > 0 or None, got {self.feature_tolerance!r}")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -407,6 +416,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
                                desc=f"plans round {rnd + 1}", unit="plan")
             for i, p in zip(planned, plans):
                 cands[i].append(dataclasses.replace(p, proposal="plan"))
+            new = list(zip(planned, plans))
         else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
@@ -414,9 +424,17 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             drives = cached_map("candidates", [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss], cfg.cache_dir,
                                 workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
             drives = _labelled(drives, [f"policy round {rnd + 1}"] * len(drives))
-            for cs, new in zip(cands, _group(drives, [len(ss) for ss in round_specs])):
-                cs.extend(new)
+            grouped = _group(drives, [len(ss) for ss in round_specs])
+            for cs, got in zip(cands, grouped):
+                cs.extend(got)
+            new = [(i, t) for i, got in enumerate(grouped) for t in got]
         timings["plans_s"] += time.perf_counter() - tp
+        gap, margin = _round_match(new, replays, neural if neural is not None else
+                                   LinearReward.from_cost_weights(w, names, feature_map=fmap), H)
+        report.curves[-1] |= {"plan_feature_gap": gap, "plan_margin": margin}
+        if cfg.feature_tolerance is not None and gap <= cfg.feature_tolerance:
+            report.curves[-1]["stopped"] = "feature tolerance"
+            break
     timings["fit_s"] = time.perf_counter() - t1 - timings["plans_s"]
     report.cost_weights = [] if w is None else [float(x) for x in w]
     report.candidates_per_demo = [len(c) for c in cands]
@@ -427,6 +445,16 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     if crash == "infeasible":
         reward.crash_reward = crash_reward_of(reward, replays + [c for cs in support for c in cs])
     return reward, report
+
+
+def _round_match(new: list[tuple[int, Trajectory]], replays: list[Trajectory], reward: RewardModel, H: int) -> tuple[float, float]:
+    """A round's new trajectories against their demos: the largest per-feature gap of their mean per-step feature
+    expectations (paired by demo) and their mean learned return per step above the demo's (``nan`` when none)."""
+    if not new:
+        return float("nan"), float("nan")
+    d = np.mean([t.feature_sum - replays[i].feature_sum for i, t in new], axis=0) / H
+    m = np.mean([float(np.sum(reward(t.features)) - np.sum(reward(replays[i].features))) for i, t in new]) / H
+    return float(np.max(np.abs(d))), float(m)
 
 
 def _policy_margins(cfg: LearnConfig, reward: RewardModel, replays: list[Trajectory], policy_trajs) -> list[dict]:
