@@ -1,5 +1,7 @@
 """Trajectory-level IRL on real highway-env (tiny config): rollouts, cache, planner, learn."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -230,3 +232,21 @@ def test_policy_candidates_join_each_demos_candidates(tmp_path):
         LearnConfig(policy_candidates="expert:evasive")
     with pytest.raises(FileNotFoundError, match="not an agent directory"):
         learn(demo_set, LearnConfig(**common, policy_candidates=[str(tmp_path / "nowhere")]))
+
+
+def test_feature_tolerance_stops_constraint_generation_when_the_plans_match(tiny_demos):
+    """Each round records how far its plans' feature expectations are from the demos'; a tolerance above the first
+    round's gap stops there (the first fit is kept), one below every gap runs all rounds."""
+    base = LearnConfig(candidates=4, rounds=2, beam=2, crash="infeasible", features={"kind": "highway_style"})
+    _, full = learn(tiny_demos, base)
+    gaps = [c["plan_feature_gap"] for c in full.curves[:-1]]
+    assert len(full.curves) == 3 and all(g >= 0 for g in gaps) and "plan_feature_gap" not in full.curves[-1]
+    assert all(np.isfinite(c["plan_margin"]) for c in full.curves[:-1])
+    _, stopped = learn(tiny_demos, dataclasses.replace(base, feature_tolerance=gaps[0] + 1e-9))
+    assert len(stopped.curves) == 1 and stopped.curves[0]["stopped"] == "feature tolerance"
+    _, first_fit = learn(tiny_demos, dataclasses.replace(base, rounds=0))
+    assert stopped.cost_weights == pytest.approx(first_fit.cost_weights)
+    _, all_rounds = learn(tiny_demos, dataclasses.replace(base, feature_tolerance=min(gaps) / 2 if min(gaps) > 0 else 1e-12))
+    assert len(all_rounds.curves) == 3
+    with pytest.raises(ValueError, match="feature_tolerance"):
+        LearnConfig(feature_tolerance=0.0)

@@ -49,6 +49,7 @@ def learn(
     rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds: plans under the current reward (highway) or an SB3 agent trained on it (other envs) join the candidates."),
     beam: int = typer.Option(2, min=1, help="highway: beam width of the constraint-generation planner."),
     reserve: int = typer.Option(1, min=0, help="highway: safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
+    feature_tolerance: Optional[float] = typer.Option(None, min=0.0, min_open=True, help="maxent/mmp: stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
@@ -111,7 +112,8 @@ def learn(
                           cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,
                           reward=reward.value, crash=None if crash == "auto" else crash, plan_demos=plan_demos,
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
-                          policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights)
+                          policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights,
+                          feature_tolerance=feature_tolerance)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     model, report = learn_reward(d, cfg, progress=True)
@@ -202,10 +204,13 @@ def _print_report(model, report, algo: str) -> None:
             t.add_row(name, f"{w:+.4f}")
         console.print(t)
     c = Table(title="training curve (objective: MaxEnt mean NLL / MMP mean hinge; gap: |phi_D - E phi|)")
-    for col in ("round", "candidates/demo", "iterations", "objective", "gap"):
+    for col in ("round", "candidates/demo", "iterations", "objective", "gap", "plans' feature gap", "plans' margin"):
         c.add_column(col)
     for r in report.curves:
-        c.add_row(str(r["round"]), str(r["candidates"]), str(r["iterations"]), sparkline(r["objective"]), sparkline(r["gap"]))
+        pg, pm = r.get("plan_feature_gap"), r.get("plan_margin")
+        c.add_row(str(r["round"]), str(r["candidates"]), str(r["iterations"]), sparkline(r["objective"]), sparkline(r["gap"]),
+                  "" if pg is None else f"{pg:.3f}" + (" (stop)" if r.get("stopped") else ""),
+                  "" if pm is None else f"{pm:+.3f}")
     console.print(c)
     for pc in report.policy_candidates:
         margin = "n/a (every drive crashed)" if pc["demo_margin"] is None else f"{pc['demo_margin']:+.3f}"
