@@ -243,3 +243,19 @@ def test_agents_trained_side_by_side_equal_those_trained_one_at_a_time(tmp_path)
     assert params[1] == params[2]
     assert params[1][0] != params[1][1]  # the seeds differ, so the comparison can fail
     assert agents_at_once(RunConfig()) == 1  # the default: 2 workers, 2 envs per agent
+
+
+def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch):
+    monkeypatch.setenv("IRL_GYM_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "r"
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--plan-demos", "2", "--all-plan-demos"])
+    assert res.exit_code == 2 and "choose one of" in res.output and "--all-plan-demos" in res.output
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--rounds", "1", "--all-plan-demos",
+                                   "--planner-beam", "4", "--planner-reserve", "1", "--no-diagnose"])
+    assert res.exit_code == 0, res.output
+    results = json.loads((out / "results.json").read_text())
+    cfg = results["config"]
+    assert (cfg["learn"]["rounds"], cfg["learn"]["plan_demos"], cfg["planner_beam"], cfg["planner_reserve"]) == (1, None, 4, 1)
+    assert results["diagnostic"] == {}
+    curves = json.loads((out / "work" / "reward-tailgating-maxent.json").read_text())["curves"]
+    assert len(curves) == 2 and "plan_feature_gap" in curves[0]  # one round, every demo planned

@@ -49,7 +49,7 @@ def learn(
     rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds: plans under the current reward (highway) or an SB3 agent trained on it (other envs) join the candidates."),
     beam: int = typer.Option(2, min=1, help="highway: beam width of the constraint-generation planner."),
     reserve: int = typer.Option(1, min=0, help="highway: safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
-    feature_tolerance: Optional[float] = typer.Option(None, min=0.0, min_open=True, help="maxent/mmp: stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
+    feature_tolerance: Optional[float] = typer.Option(None, help="maxent/mmp: (> 0) stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
@@ -107,6 +107,8 @@ def learn(
                 read_agent(a)
             except (OSError, ValueError) as e:
                 raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint=hint) from None
+    if feature_tolerance is not None and not feature_tolerance > 0:
+        raise typer.BadParameter(f"must be > 0, got {feature_tolerance}", param_hint="--feature-tolerance")
     try:
         cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
                           cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,

@@ -44,6 +44,11 @@ def run(
     rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: 0.25 for the default sizes; the reward's crash_reward (q = 1/2) with --quick and --full."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
+    rounds: Optional[int] = typer.Option(None, min=0, help="Override the constraint-generation rounds of each learned reward (default 3)."),
+    plan_demos: Optional[int] = typer.Option(None, min=1, help="Override the demos planned per constraint-generation round (default 5; --full 10)."),
+    all_plan_demos: bool = typer.Option(False, "--all-plan-demos", help="Plan every demo in every constraint-generation round."),
+    planner_beam: Optional[int] = typer.Option(None, min=1, help="Beam width of the planner agents and the diagnostic's planner (default 3)."),
+    planner_reserve: Optional[int] = typer.Option(None, min=0, help="Safe nodes the evaluation planner keeps beside its beam (default 2)."),
     diagnose: bool = typer.Option(True, "--diagnose/--no-diagnose", help="With the planner: the report's diagnostic of each learned reward (the expert, the demos, the planner and the SB3 agents side by side: learned return, feature expectations, style metrics, held-out likelihood)."),
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
     backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " The SB3 agents train as tasks of N_ENVS CPUs each, rollouts, plans and evaluations as tasks of one; the report is written here."),
@@ -60,6 +65,14 @@ def run(
     kw = dict(styles=styles, algos=algos, workers=workers, seed=seed, planner_agents=planner, rl_seeds=rl_seeds, diagnose=diagnose)
     if rl_steps is not None:
         kw["rl_steps"] = rl_steps
+    if plan_demos is not None and all_plan_demos:
+        raise typer.BadParameter("choose one of --plan-demos and --all-plan-demos", param_hint="--plan-demos")
+    for name, value in (("rounds", rounds), ("plan_demos", plan_demos), ("planner_beam", planner_beam),
+                        ("planner_reserve", planner_reserve)):
+        if value is not None:
+            kw[name] = value
+    if all_plan_demos:
+        kw["plan_demos"] = None
     if rl_algo is not None:
         kw["rl_algo"] = rl_algo.value
     if n_envs is not None:
