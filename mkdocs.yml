@@ -110,6 +110,7 @@ nav:
       - Box2D: domains/box2d.md
   - Experiments:
       - experiments/index.md
+      - A style's size: experiments/style-size.md
       - The flagship across three SB3 seeds: experiments/flagship-seeds.md
       - The 10⁵-step flagship run: experiments/flagship-1e5.md
       - Seed variance: experiments/seed-variance.md

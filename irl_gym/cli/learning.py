@@ -19,6 +19,7 @@ from irl_gym.envspec import make_env
 from irl_gym.features import ObservationActionFeatures, make_feature_map
 from irl_gym.highway.agents import read_agent
 from irl_gym.highway.cioc.learn import learn_cioc
+from irl_gym.highway.diagnostic import diagnose, format_diagnostic, style_of
 from irl_gym.tabular.env_learn import has_finite_model, learn_tabular
 from irl_gym.trajectory.learn import LearnConfig, env_id_of
 from irl_gym.trajectory.learn import learn as learn_reward
@@ -128,8 +129,6 @@ def learn(
     report_path = write_text_atomic(path.with_suffix(".json"), json.dumps(body, indent=2))
     _print_report(model, report, algo.value)
     if "diagnostic" in body:
-        from irl_gym.highway.diagnostic import format_diagnostic  # lazy: the highway domain
-
         console.print("[bold]diagnostic[/]: where the learned reward's behaviour differs from the demonstrated style")
         console.print(format_diagnostic(body["diagnostic"]), markup=False, highlight=False)
     console.print(f"[green]wrote[/] {path} and {report_path}")
@@ -138,8 +137,6 @@ def learn(
 def _diagnose(model, d, cfg: LearnConfig, report, episodes: int, first_seed: int, agents) -> dict:
     """The highway diagnostic of a just-learned reward (:func:`irl_gym.highway.diagnostic.diagnose`) with the
     learner's traffic, candidates and cache, and the run's planner evaluation settings (beam 3, reserve 2)."""
-    from irl_gym.highway.diagnostic import diagnose, style_of  # lazy: the highway domain
-
     style = style_of(d)
     console.print(f"diagnostic: the planner under the learned reward against "
                   + (f"the {style} expert from held-out seeds {first_seed}..{first_seed + episodes - 1}" if style

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.special import logsumexp
 
+from irl_gym.highway.agents import horizon_of
 from irl_gym.highway.bar import KEY_METRIC_TOLERANCE, KEY_METRICS
 from irl_gym.highway.comparison import STYLE_KEYS
 from irl_gym.highway.domain import HIGHWAY, policy_actions, proposal_library
@@ -180,8 +181,6 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
         raise ValueError(f"diagnose: unknown style {style!r}; valid styles: {', '.join(STYLES)}")
     fmap = reward.feature_map
     if horizon is None:
-        from irl_gym.highway.agents import horizon_of  # lazy: agents imports SB3
-
         horizon = max(len(ep) for ep in demos) if demos is not None else horizon_of(env_config)
     H = int(horizon)
     keys = KEY_METRICS[style] if style is not None else tuple(STYLE_KEYS)

@@ -9,6 +9,7 @@ from irl_gym.atomic import write_text_atomic
 from irl_gym.highway.run_config import resolve_rl_reward_scale
 from irl_gym.highway.metrics import metrics_to_markdown
 from irl_gym.highway.bar import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE
+from irl_gym.highway.diagnostic import format_diagnostic
 
 
 def _fmt(x: float, d: int = 2) -> str:
@@ -95,8 +96,6 @@ def write_report(out: pathlib.Path, results: dict[str, Any], evals: dict, agents
     for cname, ev in evals.items():
         lines += [f"## Style metrics — {cname}", "", metrics_to_markdown({k: v["metrics"] for k, v in ev.items()}), ""]
     if results.get("diagnostic"):
-        from irl_gym.highway.diagnostic import format_diagnostic  # the diagnostic imports the planner
-
         lines += ["## Diagnostic: the learned rewards against their style", "",
                   "Per learned reward: the style's expert, the training demos, the planner under the reward and the SB3 "
                   "agents trained on it, from the same held-out starts (features: the 8 with the planner's largest error).", ""]
