@@ -250,3 +250,18 @@ def test_feature_tolerance_stops_constraint_generation_when_the_plans_match(tiny
     assert len(all_rounds.curves) == 3
     with pytest.raises(ValueError, match="feature_tolerance"):
         LearnConfig(feature_tolerance=0.0)
+
+
+def test_refine_rounds_plan_with_the_wider_beam_after_the_narrow_rounds(tiny_demos, tmp_path):
+    """The refinement rounds come after the narrow ones, whose plans (the same jobs) the cache serves again."""
+    cache = str(tmp_path / "cache")
+    base = LearnConfig(candidates=4, rounds=1, beam=2, crash="infeasible", features={"kind": "highway_style"}, cache_dir=cache)
+    _, narrow = learn(tiny_demos, base)
+    plans_before = {p.name for p in (tmp_path / "cache" / "plans").iterdir()}
+    _, refined = learn(tiny_demos, dataclasses.replace(base, refine_rounds=1, refine_beam=6, refine_reserve=1))
+    assert len(refined.curves) == len(narrow.curves) + 1
+    assert refined.curves[0]["objective"] == narrow.curves[0]["objective"]  # the same first fit and round
+    new = {p.name for p in (tmp_path / "cache" / "plans").iterdir()} - plans_before
+    assert len(new) == len(tiny_demos)  # only the refinement round's plans were planned anew
+    with pytest.raises(ValueError, match="refine"):
+        LearnConfig(refine_rounds=-1)

@@ -158,7 +158,9 @@ def learn_settings(cfg: RunConfig, algo: str) -> dict:
     lc = cfg.learn
     return {"algo": algo, "demos": cfg.demos, "candidates": lc.candidates, "rounds": lc.rounds, "beam": lc.beam,
             "reserve": lc.reserve, "seed": cfg.seed, "plan_demos": lc.plan_demos, "crash": lc.crash,
-            "features": None if lc.features is None else lc.features["kind"]}
+            "features": None if lc.features is None else lc.features["kind"]} | (
+        {"refine_rounds": lc.refine_rounds, "refine_beam": lc.refine_beam, "refine_reserve": lc.refine_reserve}
+        if lc.refine_rounds else {}) | ({"feature_tolerance": lc.feature_tolerance} if lc.feature_tolerance else {})
 
 
 def rl_seeds_of(cfg: RunConfig) -> list[int]:

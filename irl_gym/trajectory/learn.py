@@ -106,6 +106,11 @@ class LearnConfig:
             is kept and no more rounds run; ``rounds`` is then the most rounds. ``None`` (default): always
             ``rounds`` rounds. Each round's ``plan_feature_gap`` and ``plan_margin`` (the new trajectories'
             learned return per step above their demos') are in the report's curves either way.
+        refine_rounds / refine_beam / refine_reserve: after the ``rounds`` rounds, this many more rounds with a
+            wider planner (coarse to fine: the narrow beam's plans rule out the gross mistakes cheaply, the wide
+            beam's find what a strong planner, e.g. the evaluation's, would make of the reward). The first
+            ``rounds`` rounds are the same jobs as without refinement, so the plan cache serves them.
+            Highway (a domain with a planner) only.
     """
 
     algo: str = "maxent"
@@ -135,6 +140,9 @@ class LearnConfig:
     policy_algo: str = "ppo"
     candidate_weights: str = "uniform"
     feature_tolerance: float | None = None
+    refine_rounds: int = 0
+    refine_beam: int = 16
+    refine_reserve: int = 4
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -160,6 +168,9 @@ class LearnConfig:
             raise ValueError(f"bc_proposals ≥ 0 and policy_steps ≥ 1 required, got {self.bc_proposals}, {self.policy_steps}")
         if self.feature_tolerance is not None and not self.feature_tolerance > 0:
             raise ValueError(f"feature_tolerance must be > 0 or None, got {self.feature_tolerance!r}")
+        if self.refine_rounds < 0 or self.refine_beam < 1 or self.refine_reserve < 0:
+            raise ValueError(f"refine_rounds ≥ 0, refine_beam ≥ 1 and refine_reserve ≥ 0 required, got "
+                             f"{self.refine_rounds}, {self.refine_beam}, {self.refine_reserve}")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -323,14 +334,16 @@ def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Traject
 
 def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, replays: list[Trajectory], rnd: int,
                env_cfg: dict | None, fmap: dict, H: int, w, neural: NeuralReward | None, crash: str) -> tuple[list[int], list[dict]]:
-    """Round ``rnd``'s demos to plan from (a rotating subset of ``plan_demos``) and their plan jobs."""
+    """Round ``rnd``'s demos to plan from (a rotating subset of ``plan_demos``) and their plan jobs (the refinement
+    rounds, after ``cfg.rounds``, with the wider planner)."""
+    beam, reserve = (cfg.refine_beam, cfg.refine_reserve) if rnd >= cfg.rounds else (cfg.beam, cfg.reserve)
     n_plan = len(demos) if cfg.plan_demos is None else min(cfg.plan_demos, len(demos))
     subset = [(rnd * n_plan + j) % len(demos) for j in range(n_plan)]  # rotate through the demos
     jobs = []
     for i in subset:
         ep, r = demos[i], replays[i]
         pj = {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap,
-              "horizon": H, "beam": cfg.beam} | ({"reserve": cfg.reserve} if cfg.reserve else {}) \
+              "horizon": H, "beam": beam} | ({"reserve": reserve} if reserve else {}) \
             | ({"crash": "infeasible"} if crash == "infeasible" else {})
         pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
         if cfg.algo == "mmp":
@@ -398,7 +411,8 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     neural = NeuralReward(names, hidden=cfg.hidden, feature_map=fmap, seed=cfg.seed) if cfg.reward == "neural" else None
     t1 = time.perf_counter()
     timings["plans_s"] = 0.0
-    for rnd in range(cfg.rounds + 1):
+    total_rounds = cfg.rounds + (cfg.refine_rounds if getattr(dom, "has_planner", True) else 0)
+    for rnd in range(total_rounds + 1):
         cands = [_dedupe([c for c in cs if not np.array_equal(c.actions, r.actions)]) for cs, r in zip(cands, replays)]
         # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
         support = [[c for c in cs if not c.terminated] if crash == "infeasible" and not r.terminated else cs
@@ -407,7 +421,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         w = fit.cost_weights
         report.curves.append({"round": rnd, "objective": fit.objective, "gap": fit.gap, "converged": fit.converged,
                               "iterations": fit.iterations, "candidates": int(np.mean([len(c) for c in support]))})
-        if rnd == cfg.rounds:
+        if rnd == total_rounds:
             break
         tp = time.perf_counter()
         if getattr(dom, "has_planner", True):
