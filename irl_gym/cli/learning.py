@@ -143,7 +143,7 @@ def _diagnose(model, d, cfg: LearnConfig, report, episodes: int, first_seed: int
                      else "the demos from their own seeds (the dataset names no style)"))
     return diagnose(model, style=style, demos=d, seeds=range(first_seed, first_seed + episodes) if style else None,
                     env_config=report.env_config, agents=[str(a) for a in agents], crash=cfg.crash or "infeasible",
-                    candidates=cfg.candidates, seed=cfg.seed, workers=cfg.workers, cache_dir=cfg.cache_dir)
+                    candidates=cfg.candidates, seed=cfg.seed, workers=cfg.workers, cache_dir=cfg.cache_dir, progress=True)
 
 
 def _features_option(features: str, d, env_id: str | None) -> dict | None:

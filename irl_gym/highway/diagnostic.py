@@ -148,7 +148,8 @@ def _model_expectations(reward, refs, cands, beta: float, crash: str, H: int) ->
 def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds: Sequence[int] | None = None,
              env_config: dict | None = None, horizon: int | None = None, agents: Sequence[str] = (),
              planner_beam: int = 3, planner_reserve: int = 2, crash: str = "infeasible", candidates: int = 16,
-             beta: float = 1.0, seed: int = 0, workers: int = 1, cache_dir: str | None = None) -> dict:
+             beta: float = 1.0, seed: int = 0, workers: int = 1, cache_dir: str | None = None,
+             progress: bool = False) -> dict:
     """The diagnostic of ``reward`` (see the module docstring).
 
     Args:
@@ -165,6 +166,7 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
         beta: MaxEnt rationality of the likelihood.
         seed: seeds the proposals.
         workers / cache_dir: worker processes and the candidate cache.
+        progress: progress bars for the plans and the candidates.
 
     Returns:
         ``{"reference", "style", "seeds", "feature_names", "sources": {name: {...}}, "paired", "likelihood",
@@ -205,7 +207,7 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
         sources["demos"] = _source(reward, _replays(dacts, dstarts, env_config, fmap, H, cache_dir, workers),
                                    _metrics(dacts, dstarts, env_config, H), ref, keys, H)
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=H, beam=planner_beam, reserve=planner_reserve,
-                         crash=crash, workers=workers, cache_dir=cache_dir) if all(s.options is None for s in starts) else \
+                         crash=crash, workers=workers, cache_dir=cache_dir, progress=progress) if all(s.options is None for s in starts) else \
         [t.actions.tolist() for t in _plans_with_options(reward, starts, env_config, H, planner_beam, planner_reserve,
                                                          crash, workers, cache_dir)]
     plan_trajs = _replays(plans, starts, env_config, fmap, H, cache_dir, workers)
@@ -219,7 +221,8 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
     specs = [proposal_library(np.asarray(a), candidates, np.random.default_rng(rng.integers(2**31))) for a in ref_actions]
     jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(st.seed), "options": st.options,
              "controller": sp, "features": fmap, "horizon": H} for st, ss in zip(starts, specs) for sp in ss]
-    flat = cached_map("candidates", jobs, cache_dir, workers=workers)
+    flat = cached_map("candidates", jobs, cache_dir, workers=workers, progress=progress, desc="diagnostic candidates",
+                      unit="traj")
     cands, i = [], 0
     for ss in specs:
         cands.append(flat[i : i + len(ss)])
