@@ -81,8 +81,11 @@ def test_record_metrics_learn_pipeline(tmp_path):
     assert "Feature expectations per step" in res.output and "learned return / step" in res.output
     assert reward.crash_reward is not None  # crashes infeasible by default: the file carries the crash value
     res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "s.npz"), "--candidates", "4", "--rounds", "0",
-                              "--no-cache", "--features", "recorded", "--crash", "absorbing", "--no-diagnose"])
+                              "--no-cache", "--features", "recorded", "--crash", "absorbing", "--no-diagnose",
+                              "--rounds", "1", "--refine-rounds", "1", "--refine-beam", "3", "--feature-tolerance", "100"])
     assert res.exit_code == 0, res.output
+    curves = json.loads((tmp_path / "s.json").read_text())["curves"]
+    assert len(curves) == 1 and curves[0]["stopped"] == "feature tolerance"  # any plans are within 100 per step
     plain = load_reward(tmp_path / "s.npz")
     assert plain.feature_map["kind"] == "highway" and "braking" in plain.feature_names and plain.crash_reward is None
     assert "headway_1" in reward.feature_names
@@ -93,7 +96,7 @@ def test_record_metrics_learn_pipeline(tmp_path):
     assert json.loads((tmp_path / "p.json").read_text())["policy_candidates"][0]["drives"] == 2
     assert "diagnostic" not in json.loads((tmp_path / "p.json").read_text())
     for flag, value in (("--features", "highway_fancy"), ("--crash", "sometimes"), ("--policy-candidates", "nowhere"),
-                        ("--diagnose-agent", "nowhere-else")):
+                        ("--diagnose-agent", "nowhere-else"), ("--feature-tolerance", "-0.5")):
         res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
         assert res.exit_code != 0 and value in res.output
         assert not (tmp_path / "x.npz").exists()

@@ -50,6 +50,9 @@ def learn(
     rounds: int = typer.Option(3, min=0, help="Constraint-generation rounds: plans under the current reward (highway) or an SB3 agent trained on it (other envs) join the candidates."),
     beam: int = typer.Option(2, min=1, help="highway: beam width of the constraint-generation planner."),
     reserve: int = typer.Option(1, min=0, help="highway: safe nodes the planner keeps beside its beam (avoids dead ends that end in a crash)."),
+    refine_rounds: int = typer.Option(0, min=0, help="highway: constraint-generation rounds after --rounds with a wider planner (--refine-beam, --refine-reserve)."),
+    refine_beam: int = typer.Option(16, min=1, help="highway: beam width of the refinement rounds' planner."),
+    refine_reserve: int = typer.Option(4, min=0, help="highway: safe reserve nodes of the refinement rounds' planner."),
     feature_tolerance: Optional[float] = typer.Option(None, help="maxent/mmp: (> 0) stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
@@ -116,7 +119,8 @@ def learn(
                           reward=reward.value, crash=None if crash == "auto" else crash, plan_demos=plan_demos,
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
                           policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights,
-                          feature_tolerance=feature_tolerance)
+                          feature_tolerance=feature_tolerance, refine_rounds=refine_rounds, refine_beam=refine_beam,
+                          refine_reserve=refine_reserve)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     model, report = learn_reward(d, cfg, progress=True)
