@@ -113,14 +113,19 @@ def _source(reward, trajs: list[Trajectory], metrics, ref: dict | None, keys: Se
     return out
 
 
+def _support(ref: Trajectory, cands: list[Trajectory], crash: str) -> list[Trajectory]:
+    """The candidates the learner compares ``ref`` with: not ``ref`` itself, and with crashes infeasible (and
+    ``ref`` crash-free) no crashed ones."""
+    cs = [c for c in cands if not np.array_equal(c.actions, ref.actions)]
+    return [c for c in cs if not c.terminated] if crash == "infeasible" and not ref.terminated else cs
+
+
 def _likelihood(reward, refs: list[Trajectory], cands: list[list[Trajectory]], beta: float, crash: str) -> dict:
     """Mean log-likelihood, rank and top-1 rate of each reference trajectory among its candidates (crashed candidates
     left out with crashes infeasible, as the learner does), and the uniform choice's mean log-likelihood."""
     ll, ranks, sizes = [], [], []
     for r, cs in zip(refs, cands):
-        cs = [c for c in cs if not np.array_equal(c.actions, r.actions)]
-        if crash == "infeasible" and not r.terminated:
-            cs = [c for c in cs if not c.terminated]
+        cs = _support(r, cs, crash)
         R = np.array([learned_return(reward, r)] + [learned_return(reward, c) for c in cs])
         ll.append(float(beta * R[0] - logsumexp(beta * R)))
         ranks.append(int(np.sum(R[1:] >= R[0] - 1e-12)))
@@ -135,10 +140,7 @@ def _model_expectations(reward, refs, cands, beta: float, crash: str, H: int) ->
     reference itself), averaged over the references."""
     out = []
     for r, cs in zip(refs, cands):
-        cs = [c for c in cs if not np.array_equal(c.actions, r.actions)]
-        if crash == "infeasible" and not r.terminated:
-            cs = [c for c in cs if not c.terminated]
-        allt = [r] + cs
+        allt = [r] + _support(r, cs, crash)
         R = np.array([learned_return(reward, t) for t in allt])
         p = np.exp(beta * R - logsumexp(beta * R))
         out.append(p @ np.stack([t.feature_sum for t in allt]) / H)
@@ -207,9 +209,8 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
         sources["demos"] = _source(reward, _replays(dacts, dstarts, env_config, fmap, H, cache_dir, workers),
                                    _metrics(dacts, dstarts, env_config, H), ref, keys, H)
     plans = plan_actions(reward, seeds, env_config=env_config, horizon=H, beam=planner_beam, reserve=planner_reserve,
-                         crash=crash, workers=workers, cache_dir=cache_dir, progress=progress) if all(s.options is None for s in starts) else \
-        [t.actions.tolist() for t in _plans_with_options(reward, starts, env_config, H, planner_beam, planner_reserve,
-                                                         crash, workers, cache_dir)]
+                         crash=crash, workers=workers, cache_dir=cache_dir, progress=progress,
+                         options=[s.options for s in starts])
     plan_trajs = _replays(plans, starts, env_config, fmap, H, cache_dir, workers)
     sources["planner"] = _source(reward, plan_trajs, _metrics(plans, starts, env_config, H), ref, keys, H)
     for agent in agents:
@@ -263,14 +264,6 @@ def findings_of(planner_margin: float, planner_keys_ok: bool, likelihood: dict) 
     if likelihood["mean_log_likelihood"] <= likelihood["uniform_log_likelihood"]:
         out.append("candidates_miss_behaviour")
     return out
-
-
-def _plans_with_options(reward, starts, env_config, H, beam, reserve, crash, workers, cache_dir) -> list[Trajectory]:
-    jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(st.seed), "options": st.options,
-             "features": reward.feature_map, "horizon": H, "reward": reward.to_dict(), "beam": beam}
-            | ({"reserve": int(reserve)} if reserve else {}) | ({"crash": crash} if crash != "absorbing" else {})
-            for st in starts]
-    return cached_map("plans", jobs, cache_dir, workers=workers)
 
 
 def format_diagnostic(diag: dict, *, max_features: int | None = None) -> str:

@@ -36,17 +36,20 @@ class OpenLoop:
 
 def plan_actions(reward: RewardModel, seeds, *, env_config: dict | None, horizon: int, beam: int = 3,
                  reserve: int = 0, crash: str = "absorbing", workers: int = 1, progress: bool = False,
-                 cache_dir: str | None = None) -> list[list[int]]:
+                 cache_dir: str | None = None, options: list | None = None) -> list[list[int]]:
     """Beam-search plans (action lists) under ``reward`` (cost = -reward) from each seed (``reserve``: safe
     nodes kept beside the beam; ``crash``: ``"absorbing"`` or ``"infeasible"``; see
     :mod:`irl_gym.highway.planner`). ``cache_dir``: read and write the plans in the candidate cache (a plan is
-    a function of its job: the same reward, seed and settings give the same plan)."""
+    a function of its job: the same reward, seed and settings give the same plan). ``options``: the reset
+    options per seed (default none)."""
     if reward.feature_map is None:
         raise ValueError("planner evaluation needs a reward with its feature-map config")
-    jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(s), "options": None, "features": reward.feature_map,
+    seeds = list(seeds)
+    options = [None] * len(seeds) if options is None else list(options)
+    jobs = [{"domain": HIGHWAY.name, "env_config": env_config, "seed": int(s), "options": o, "features": reward.feature_map,
              "horizon": int(horizon), "reward": reward.to_dict(), "beam": beam}
             | ({"reserve": int(reserve)} if reserve else {}) | ({"crash": crash} if crash != "absorbing" else {})
-            for s in seeds]
+            for s, o in zip(seeds, options)]
     return [t.actions.tolist() for t in cached_map("plans", jobs, cache_dir, workers=workers, progress=progress, desc="plan", unit="plan")]
 
 
