@@ -250,12 +250,18 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     out = tmp_path / "r"
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--plan-demos", "2", "--all-plan-demos"])
     assert res.exit_code == 2 and "choose one of" in res.output and "--all-plan-demos" in res.output
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--feature-tolerance", "0"])
+    assert res.exit_code == 2 and "--feature-tolerance" in res.output and not out.exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--rounds", "1", "--all-plan-demos",
-                                   "--planner-beam", "4", "--planner-reserve", "1", "--no-diagnose"])
+                                   "--planner-beam", "4", "--planner-reserve", "1", "--no-diagnose", "--refine-rounds", "1",
+                                   "--refine-beam", "3", "--refine-reserve", "1"])
     assert res.exit_code == 0, res.output
     results = json.loads((out / "results.json").read_text())
     cfg = results["config"]
     assert (cfg["learn"]["rounds"], cfg["learn"]["plan_demos"], cfg["planner_beam"], cfg["planner_reserve"]) == (1, None, 4, 1)
+    assert (cfg["learn"]["refine_rounds"], cfg["learn"]["refine_beam"], cfg["learn"]["refine_reserve"]) == (1, 3, 1)
     assert results["diagnostic"] == {}
-    curves = json.loads((out / "work" / "reward-tailgating-maxent.json").read_text())["curves"]
-    assert len(curves) == 2 and "plan_feature_gap" in curves[0]  # one round, every demo planned
+    rep = json.loads((out / "work" / "reward-tailgating-maxent.json").read_text())
+    curves = rep["curves"]
+    assert len(curves) == 3 and "plan_feature_gap" in curves[1]  # one round and one refinement round, every demo planned
+    assert rep["run_learn_config"]["refine_rounds"] == 1

@@ -47,6 +47,10 @@ def run(
     rounds: Optional[int] = typer.Option(None, min=0, help="Override the constraint-generation rounds of each learned reward (default 3)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="Override the demos planned per constraint-generation round (default 5; --full 10)."),
     all_plan_demos: bool = typer.Option(False, "--all-plan-demos", help="Plan every demo in every constraint-generation round."),
+    refine_rounds: Optional[int] = typer.Option(None, min=0, help="Constraint-generation rounds after --rounds with a wider planner (--refine-beam, --refine-reserve; see irl-gym learn). Default 0."),
+    refine_beam: Optional[int] = typer.Option(None, min=1, help="Beam width of the refinement rounds' planner (default 16)."),
+    refine_reserve: Optional[int] = typer.Option(None, min=0, help="Safe reserve nodes of the refinement rounds' planner (default 4)."),
+    feature_tolerance: Optional[float] = typer.Option(None, help="(> 0) stop constraint generation once a round's plans match the demos' feature expectations per step within this (see irl-gym learn). Default: always --rounds rounds."),
     planner_beam: Optional[int] = typer.Option(None, min=1, help="Beam width of the planner agents and the diagnostic's planner (default 3)."),
     planner_reserve: Optional[int] = typer.Option(None, min=0, help="Safe nodes the evaluation planner keeps beside its beam (default 2)."),
     diagnose: bool = typer.Option(True, "--diagnose/--no-diagnose", help="With the planner: the report's diagnostic of each learned reward (the expert, the demos, the planner and the SB3 agents side by side: learned return, feature expectations, style metrics, held-out likelihood)."),
@@ -67,8 +71,11 @@ def run(
         kw["rl_steps"] = rl_steps
     if plan_demos is not None and all_plan_demos:
         raise typer.BadParameter("choose one of --plan-demos and --all-plan-demos", param_hint="--plan-demos")
+    if feature_tolerance is not None and not feature_tolerance > 0:
+        raise typer.BadParameter(f"must be > 0, got {feature_tolerance}", param_hint="--feature-tolerance")
     for name, value in (("rounds", rounds), ("plan_demos", plan_demos), ("planner_beam", planner_beam),
-                        ("planner_reserve", planner_reserve)):
+                        ("planner_reserve", planner_reserve), ("refine_rounds", refine_rounds), ("refine_beam", refine_beam),
+                        ("refine_reserve", refine_reserve), ("feature_tolerance", feature_tolerance)):
         if value is not None:
             kw[name] = value
     if all_plan_demos:

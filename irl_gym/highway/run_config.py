@@ -128,7 +128,8 @@ class RunConfig:
 FLAT: dict[str, tuple[str, str]] = {
     "candidates": ("learn", "candidates"), "rounds": ("learn", "rounds"), "beam": ("learn", "beam"),
     "reserve": ("learn", "reserve"), "plan_demos": ("learn", "plan_demos"), "crash": ("learn", "crash"),
-    "features": ("learn", "features"),
+    "features": ("learn", "features"), "refine_rounds": ("learn", "refine_rounds"), "refine_beam": ("learn", "refine_beam"),
+    "refine_reserve": ("learn", "refine_reserve"), "feature_tolerance": ("learn", "feature_tolerance"),
     "rl_algo": ("train", "algo"), "rl_steps": ("train", "steps"), "n_envs": ("train", "n_envs"),
     "rl_eval_every": ("train", "eval_every"), "rl_reward_scale": ("train", "reward_scale"),
     "rl_hyperparameters": ("train", "hyperparameters"), "rl_crash_risk": ("train", "crash_risk"),
