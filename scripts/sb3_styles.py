@@ -20,7 +20,7 @@ beside the three experts.
 A row meets the bar when the agent is nearest its own expert, every key metric of the style is within 20 % of the
 expert's and the collision rate is at most ``--max-collisions`` (0.05, the planner bar's; the table also says
 whether it is within the flagship's 0.10). ``--diagnose`` adds the diagnostic with the agent among its sources
-(it also plans, at ``--planner-beam``). Each finished cell is kept in ``OUT/cells`` (a killed run resumes);
+(it also plans, at ``--planner-beam``). Each finished cell is kept in ``OUT/cells`` and each trained agent in ``OUT/agents`` (a killed run resumes);
 ``OUT/results.json`` has everything. Seeded: a rerun reproduces the numbers.
 """
 
@@ -114,16 +114,27 @@ def demo_return_per_step(reward, d, H: int) -> float:
 
 
 def _job(job: dict) -> dict:
-    t0 = time.perf_counter()
-    tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], eval_every=max(job["steps"] // 4, 1),
-                     checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
-                     reward_scale="huber")
-    train_agent(job["reward"], job["agent"], tc, progress=False)
-    t_train = time.perf_counter() - t0
+    agent = pathlib.Path(job["agent"])
+    done = agent / "train.json"  # written after the agent: a killed run keeps its finished agents
+    if done.is_file() and json.loads(done.read_text()).get("job") == _comparable(job):
+        t_train = json.loads(done.read_text())["train_s"]
+    else:
+        t0 = time.perf_counter()
+        tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], eval_every=max(job["steps"] // 4, 1),
+                         checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
+                         reward_scale="huber")
+        train_agent(job["reward"], agent, tc, progress=False)
+        t_train = time.perf_counter() - t0
+        write_json_atomic(done, {"job": _comparable(job), "train_s": t_train})
     res = evaluate_agent(job["agent"], episodes=len(job["seeds"]), seed=job["seeds"][0], use_agent_config=False)
     res.pop("episodes")
     return {"train_s": t_train, "metrics": {k: float(v) for k, v in res["metrics"].mean.items()},
             "metrics_obj": res["metrics"], "learned_return": res["learned_return"]}
+
+
+def _comparable(job: dict) -> dict:
+    """What an agent was trained with (a finished agent is reused only for the same)."""
+    return {k: job[k] for k in ("steps", "rl_seed", "crash_risk")} | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -138,7 +149,8 @@ def main(argv=None) -> int:
     ap.add_argument("--features", default="highway_style", help="feature-map kind of cells that do not record one")
     ap.add_argument("--demos", type=int, default=20, help="demos per style (as the rewards were learned from)")
     ap.add_argument("--steps", type=int, default=100_000, help="DQN steps per agent")
-    ap.add_argument("--rl-seed", type=int, default=0)
+    ap.add_argument("--rl-seed", type=int, default=0, help="the first SB3 seed")
+    ap.add_argument("--rl-seeds", type=int, default=1, help="SB3 agents per reward, at seeds RL_SEED, RL_SEED+1, ...")
     ap.add_argument("--crash-risk", type=float, default=0.25)
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
@@ -149,8 +161,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/sb3-styles"))
     args = ap.parse_args(argv)
-    if args.steps < 1 or args.demos < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
-        ap.error("--steps and --demos must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
+    if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
+        ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
     if args.cells is not None and not args.cells.is_file():
         ap.error(f"--cells: {args.cells} is not a file")
     if args.rewards is not None and not args.rewards.is_dir():
@@ -168,8 +180,11 @@ def main(argv=None) -> int:
     env.close()
     H = horizon_of(None)
 
-    jobs, keys, cells = [], [], {}
-    for key, item in sorted(found.items(), key=lambda kv: (kv[1]["demo_seed"], STYLES.index(kv[1]["style"]), kv[1]["algo"])):
+    jobs, keys, cells, jobs_of = [], [], {}, {}
+    rl_seeds = [args.rl_seed + k for k in range(args.rl_seeds)]
+    order = sorted(found.items(), key=lambda kv: (kv[1]["demo_seed"], STYLES.index(kv[1]["style"]), kv[1]["algo"]))
+    for rl_seed, (base, item) in [(s, kv) for s in rl_seeds for kv in order]:
+        key = base if rl_seed == 0 else f"{base}/rl{rl_seed}"  # SB3 seed 0 keeps the plain name
         name = key.replace("/", "-")
         cpath = args.out / "cells" / f"{name}.json"
         if cpath.is_file():
@@ -177,27 +192,32 @@ def main(argv=None) -> int:
             print(f"{key:30s} (kept)", flush=True)
             continue
         dpath = args.out / f"demos-{item['style']}-seed{item['demo_seed']}"
+        if "demo_return" in item:
+            jobs.append(dict(jobs_of[base], agent=str(args.out / "agents" / name), rl_seed=rl_seed))
+            keys.append((key, base))
+            continue
         if not dpath.exists():
             record_style(item["style"], episodes=args.demos, seed=item["demo_seed"], out=dpath, workers=args.workers, env_config=None)
         d = demos_mod.load(dpath)
         rpath = item["reward"].save(args.out / "rewards" / f"{name}.npz")
         item["demo_return"] = demo_return_per_step(item["reward"], d, max(len(ep) for ep in d))
         print(f"{key:30s} reward on its demos: {item['demo_return']:.4f} per step", flush=True)
-        jobs.append({"reward": str(rpath), "agent": str(args.out / "agents" / name), "steps": args.steps, "rl_seed": args.rl_seed,
-                     "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds})
-        keys.append(key)
+        jobs_of[base] = {"reward": str(rpath), "agent": str(args.out / "agents" / name), "steps": args.steps, "rl_seed": rl_seed,
+                         "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds}
+        jobs.append(jobs_of[base])
+        keys.append((key, base))
 
     print(f"training {len(jobs)} DQN agents of {args.steps} steps, {args.workers} at a time", flush=True)
     done = parallel_map(_job, jobs, workers=min(args.workers, max(len(jobs), 1)), progress=True, desc="train+evaluate", unit="agent")
-    for key, job, res in zip(keys, jobs, done):
-        item = found[key]
+    for (key, base), job, res in zip(keys, jobs, done):
+        item = found[base]
         style = item["style"]
         m = res.pop("metrics_obj")
         near, dist = nearest_expert(m, experts)
         err = key_metric_error(style, m, experts[style])
         within = near == style and all(e <= KEY_METRIC_TOLERANCE for e in err.values())
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
-                "rl_seed": args.rl_seed, "steps": args.steps, "crash_risk": args.crash_risk, "nearest": near,
+                "rl_seed": job["rl_seed"], "steps": args.steps, "crash_risk": args.crash_risk, "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
                 "meets_bar": bool(within and res["metrics"]["collision_rate"] <= args.max_collisions),
@@ -215,17 +235,17 @@ def main(argv=None) -> int:
         write_json_atomic(args.out / "cells" / f"{key.replace('/', '-')}.json", cell)
         cells[key] = cell
 
-    print(f"\n## SB3 DQN ({args.steps} steps, seed {args.rl_seed}, crash risk {args.crash_risk}) on the learned rewards, "
+    print(f"\n## SB3 DQN ({args.steps} steps, SB3 seeds {', '.join(map(str, rl_seeds))}, crash risk {args.crash_risk}) on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")
-    print("| style | algo | demo seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "
+    print("| style | algo | demo seed | SB3 seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "
           "| bar | planner on the same reward | train min |")
-    print("|---|---|---:|---|---|---|---:|---|---|---:|")
-    for c in sorted(cells.values(), key=lambda c: (STYLES.index(c["style"]), c["algo"], c["demo_seed"])):
-        err = ", ".join(f"`{k}` {100 * v:+.0f} %".replace("+", "±" if v == 0 else "+") for k, v in signed(c, experts).items())
+    print("|---|---|---:|---:|---|---|---|---:|---|---|---:|")
+    for c in sorted(cells.values(), key=lambda c: (STYLES.index(c["style"]), c["algo"], c["demo_seed"], c["rl_seed"])):
+        err = ", ".join(f"`{k}` {100 * v:+.0f} %" for k, v in signed(c, experts).items())
         p = c.get("planner") or {}
         pl = "—" if not p else (f"{p['nearest']}, " + ", ".join(f"{100 * v:.0f} %" for v in p["key_metric_rel_error"].values())
                                 + (", met" if p.get("meets_bar") else ", missed"))
-        print(f"| {c['style']} | {c['algo']} | {c['demo_seed']} | {c['nearest']} {'✓' if c['correct'] else '✗'} | "
+        print(f"| {c['style']} | {c['algo']} | {c['demo_seed']} | {c['rl_seed']} | {c['nearest']} {'✓' if c['correct'] else '✗'} | "
               + " / ".join(f"{c['distances'][s]:.2f}" for s in STYLES)
               + f" | {err} | {c['collision_rate']:.2f} | {'met' if c['meets_bar'] else ('met at ≤ 0.10' if c['meets_flagship_bar'] else 'missed')} "
               f"| {pl} | {c['train_s'] / 60:.0f} |")
