@@ -122,19 +122,37 @@ def _job(job: dict) -> dict:
         t0 = time.perf_counter()
         tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], eval_every=max(job["steps"] // 4, 1),
                          checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
-                         reward_scale="huber")
+                         reward_scale="huber", hyperparameters=job.get("hyperparameters"))
         train_agent(job["reward"], agent, tc, progress=False)
         t_train = time.perf_counter() - t0
         write_json_atomic(done, {"job": _comparable(job), "train_s": t_train})
     res = evaluate_agent(job["agent"], episodes=len(job["seeds"]), seed=job["seeds"][0], use_agent_config=False)
-    res.pop("episodes")
+    reward = load_reward(agent / "reward.npz")
+    crash = json.loads((agent / "agent.json").read_text()).get("crash_reward")
+    H = horizon_of(None)
+    env = make_highway_env(None)
+    try:
+        expert_eps = rollout_episodes(env, StyleExpert(job["style"]), job["seeds"], features=make_feature_map(reward.feature_map))
+    finally:
+        env.close()
     return {"train_s": t_train, "metrics": {k: float(v) for k, v in res["metrics"].mean.items()},
-            "metrics_obj": res["metrics"], "learned_return": res["learned_return"]}
+            "metrics_obj": res["metrics"],
+            "learned_return_per_step": float(np.mean([return_per_step(reward, e, crash, H) for e in res["episodes"]])),
+            "expert_return_per_step": float(np.mean([return_per_step(reward, e, crash, H) for e in expert_eps]))}
+
+
+def return_per_step(reward, ep, crash: float | None, H: int) -> float:
+    """An episode's learned return per step of the horizon ``H``, a crash valued as the agent was trained: the crash
+    step and every step after it at ``crash`` (``terminal="infeasible"``)."""
+    r = np.asarray(reward(ep.features), dtype=np.float64)
+    if ep.terminated and crash is not None:
+        return float((r[: len(r) - 1].sum() + (H - len(r) + 1) * float(crash)) / H)
+    return float(r.sum() / H)
 
 
 def _comparable(job: dict) -> dict:
     """What an agent was trained with (a finished agent is reused only for the same)."""
-    return {k: job[k] for k in ("steps", "rl_seed", "crash_risk")} | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+    return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -152,6 +170,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rl-seed", type=int, default=0, help="the first SB3 seed")
     ap.add_argument("--rl-seeds", type=int, default=1, help="SB3 agents per reward, at seeds RL_SEED, RL_SEED+1, ...")
     ap.add_argument("--crash-risk", type=float, default=0.25)
+    ap.add_argument("--rl-hyperparameters", default=None, metavar="JSON",
+                    help="SB3 DQN arguments over irl-gym's defaults, e.g. '{\"gamma\": 0.95}' (the discount also sets the crash "
+                         "value's horizon and the Huber scale)")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnostic, with the agent among its sources")
@@ -167,6 +188,12 @@ def main(argv=None) -> int:
         ap.error(f"--cells: {args.cells} is not a file")
     if args.rewards is not None and not args.rewards.is_dir():
         ap.error(f"--rewards: {args.rewards} is not a folder")
+    try:
+        hyper = json.loads(args.rl_hyperparameters) if args.rl_hyperparameters else None
+    except json.JSONDecodeError as e:
+        ap.error(f"--rl-hyperparameters: not JSON ({e})")
+    if hyper is not None and not isinstance(hyper, dict):
+        ap.error("--rl-hyperparameters: expected a JSON object of SB3 DQN arguments")
     found = (rewards_from_cells(args.cells, parse_runs(args.run), {"kind": args.features}, args.algos, args.styles)
              if args.cells else rewards_from_dir(args.rewards, args.algos, args.styles))
     if not found:
@@ -203,7 +230,8 @@ def main(argv=None) -> int:
         item["demo_return"] = demo_return_per_step(item["reward"], d, max(len(ep) for ep in d))
         print(f"{key:30s} reward on its demos: {item['demo_return']:.4f} per step", flush=True)
         jobs_of[base] = {"reward": str(rpath), "agent": str(args.out / "agents" / name), "steps": args.steps, "rl_seed": rl_seed,
-                         "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds}
+                         "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds, "hyperparameters": hyper,
+                         "style": item["style"]}
         jobs.append(jobs_of[base])
         keys.append((key, base))
 
@@ -217,13 +245,12 @@ def main(argv=None) -> int:
         err = key_metric_error(style, m, experts[style])
         within = near == style and all(e <= KEY_METRIC_TOLERANCE for e in err.values())
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
-                "rl_seed": job["rl_seed"], "steps": args.steps, "crash_risk": args.crash_risk, "nearest": near,
+                "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk, "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
                 "meets_bar": bool(within and res["metrics"]["collision_rate"] <= args.max_collisions),
                 "meets_flagship_bar": bool(within and res["metrics"]["collision_rate"] <= MAX_COLLISION_RATE),
                 "demo_return_per_step": item["demo_return"],
-                "learned_return_per_step": None if res["learned_return"] is None else res["learned_return"][0] / H,
                 "planner": {k: item["report"][k] for k in ("nearest", "key_metric_rel_error", "collision_rate", "meets_bar")
                             if k in item["report"]}, **res}
         if args.diagnose:
@@ -235,11 +262,12 @@ def main(argv=None) -> int:
         write_json_atomic(args.out / "cells" / f"{key.replace('/', '-')}.json", cell)
         cells[key] = cell
 
-    print(f"\n## SB3 DQN ({args.steps} steps, SB3 seeds {', '.join(map(str, rl_seeds))}, crash risk {args.crash_risk}) on the learned rewards, "
+    print(f"\n## SB3 DQN ({args.steps} steps, SB3 seeds {', '.join(map(str, rl_seeds))}, crash risk {args.crash_risk}"
+          + (f", {json.dumps(hyper)}" if hyper else "") + ") on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")
     print("| style | algo | demo seed | SB3 seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "
-          "| bar | planner on the same reward | train min |")
-    print("|---|---|---:|---:|---|---|---|---:|---|---|---:|")
+          "| bar | learned return / step: agent, expert | planner on the same reward | train min |")
+    print("|---|---|---:|---:|---|---|---|---:|---|---|---|---:|")
     for c in sorted(cells.values(), key=lambda c: (STYLES.index(c["style"]), c["algo"], c["demo_seed"], c["rl_seed"])):
         err = ", ".join(f"`{k}` {100 * v:+.0f} %" for k, v in signed(c, experts).items())
         p = c.get("planner") or {}
@@ -248,7 +276,7 @@ def main(argv=None) -> int:
         print(f"| {c['style']} | {c['algo']} | {c['demo_seed']} | {c['rl_seed']} | {c['nearest']} {'✓' if c['correct'] else '✗'} | "
               + " / ".join(f"{c['distances'][s]:.2f}" for s in STYLES)
               + f" | {err} | {c['collision_rate']:.2f} | {'met' if c['meets_bar'] else ('met at ≤ 0.10' if c['meets_flagship_bar'] else 'missed')} "
-              f"| {pl} | {c['train_s'] / 60:.0f} |")
+              f"| {c['learned_return_per_step']:.3f}, {c['expert_return_per_step']:.3f} | {pl} | {c['train_s'] / 60:.0f} |")
     print("\n| style | algo | nearest own | meets the bar | within it at ≤ 0.10 collisions |\n|---|---|---:|---:|---:|")
     for style in args.styles:
         for algo in args.algos:
