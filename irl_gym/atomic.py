@@ -34,6 +34,7 @@ def atomic_write(path: str | os.PathLike) -> Iterator[BinaryIO]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, _file_mode())  # mkstemp makes the file private (0600); give it the mode open() would
         with os.fdopen(fd, "wb") as f:
             yield f
         os.replace(tmp, path)
@@ -43,6 +44,20 @@ def atomic_write(path: str | os.PathLike) -> Iterator[BinaryIO]:
         except FileNotFoundError:
             pass
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)  # the only portable way to read it; done once, at import
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _umask()
+
+
+def _file_mode() -> int:
+    """The mode a new file gets from ``open()`` under the process's umask (``0o666 & ~umask``)."""
+    return 0o666 & ~_UMASK
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> pathlib.Path:
