@@ -164,6 +164,7 @@ def main(argv=None) -> int:
                     help="with --cells: take the cells whose 'run' is TEXT (for STYLE only, with STYLE=); repeatable")
     ap.add_argument("--styles", nargs="+", default=list(STYLES), choices=STYLES)
     ap.add_argument("--algos", nargs="+", default=["maxent"], choices=["maxent", "mmp"])
+    ap.add_argument("--demo-seeds", nargs="+", type=int, default=None, help="only the rewards of these demo seeds")
     ap.add_argument("--features", default="highway_style", help="feature-map kind of cells that do not record one")
     ap.add_argument("--demos", type=int, default=20, help="demos per style (as the rewards were learned from)")
     ap.add_argument("--steps", type=int, default=100_000, help="DQN steps per agent")
@@ -196,6 +197,8 @@ def main(argv=None) -> int:
         ap.error("--rl-hyperparameters: expected a JSON object of SB3 DQN arguments")
     found = (rewards_from_cells(args.cells, parse_runs(args.run), {"kind": args.features}, args.algos, args.styles)
              if args.cells else rewards_from_dir(args.rewards, args.algos, args.styles))
+    if args.demo_seeds is not None:
+        found = {k: v for k, v in found.items() if v["demo_seed"] in args.demo_seeds}
     if not found:
         ap.error("no reward matches --styles/--algos (and --run)")
     seeds = list(range(*args.seeds))
