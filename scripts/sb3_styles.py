@@ -41,7 +41,7 @@ from irl_gym.highway.agents import evaluate_agent, horizon_of
 from irl_gym.highway.training import TrainConfig, train_agent
 from irl_gym.highway.bar import KEY_METRIC_TOLERANCE, MAX_COLLISION_RATE, key_metric_error
 from irl_gym.highway.comparison import nearest_expert
-from irl_gym.highway.diagnostic import diagnose, format_diagnostic
+from irl_gym.highway.diagnostic import diagnose, format_diagnostic, learned_return
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.experts import STYLES, StyleExpert
 from irl_gym.highway.metrics import metrics_to_json, rollout_episodes, style_metrics
@@ -128,7 +128,7 @@ def _job(job: dict) -> dict:
         write_json_atomic(done, {"job": _comparable(job), "train_s": t_train})
     res = evaluate_agent(job["agent"], episodes=len(job["seeds"]), seed=job["seeds"][0], use_agent_config=False)
     reward = load_reward(agent / "reward.npz")
-    crash = json.loads((agent / "agent.json").read_text()).get("crash_reward")
+    reward.crash_reward = json.loads((agent / "agent.json").read_text()).get("crash_reward")  # as it was trained
     H = horizon_of(None)
     env = make_highway_env(None)
     try:
@@ -137,17 +137,8 @@ def _job(job: dict) -> dict:
         env.close()
     return {"train_s": t_train, "metrics": {k: float(v) for k, v in res["metrics"].mean.items()},
             "metrics_obj": res["metrics"],
-            "learned_return_per_step": float(np.mean([return_per_step(reward, e, crash, H) for e in res["episodes"]])),
-            "expert_return_per_step": float(np.mean([return_per_step(reward, e, crash, H) for e in expert_eps]))}
-
-
-def return_per_step(reward, ep, crash: float | None, H: int) -> float:
-    """An episode's learned return per step of the horizon ``H``, a crash valued as the agent was trained: the crash
-    step and every step after it at ``crash`` (``terminal="infeasible"``)."""
-    r = np.asarray(reward(ep.features), dtype=np.float64)
-    if ep.terminated and crash is not None:
-        return float((r[: len(r) - 1].sum() + (H - len(r) + 1) * float(crash)) / H)
-    return float(r.sum() / H)
+            "learned_return_per_step": float(np.mean([learned_return(reward, e, H) for e in res["episodes"]])) / H,
+            "expert_return_per_step": float(np.mean([learned_return(reward, e, H) for e in expert_eps])) / H}
 
 
 def _comparable(job: dict) -> dict:

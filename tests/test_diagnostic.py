@@ -41,6 +41,10 @@ def test_learned_return_values_a_crash_at_the_crash_reward_to_the_horizon():
     crashed = Trajectory(np.array([0, 1, 2]), feats, np.zeros((4, 2), int), True)
     assert learned_return(r, crashed) == pytest.approx(1.0 + 2.0 + 2 * -5.0)  # crash step and the one after it
     assert learned_return(r, Trajectory(np.array([0, 1, 2, 3]), feats, np.zeros((4, 2), int), False)) == pytest.approx(9.0)
+    # an episode that stops at its crash (rollout_episodes): the crash is valued to the given horizon
+    stopped = Trajectory(np.array([0, 1, 2]), feats[:3], np.zeros((3, 2), int), True)
+    assert learned_return(r, stopped, horizon=4) == pytest.approx(1.0 + 2.0 + 2 * -5.0)
+    assert learned_return(r, stopped) == pytest.approx(1.0 + 2.0 - 5.0)
 
 
 def test_diagnose_matches_independent_rollouts_and_the_planner_evaluation(learned):
