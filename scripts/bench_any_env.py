@@ -7,11 +7,13 @@ Per env: scripted experts where a short rule solves the env (CartPole, MountainC
 slippery: the optimal policy of its exact model; LunarLander: PPO trained on the true reward by this script)
 record ``--demos`` demonstrations (seeds 0..), written to ``OUT/ENV/demos`` and never committed. Then:
 
-- MaxEnt and MMP (``irl_gym.trajectory.learn``; the exact tabular solvers for FrozenLake) learn a reward,
+- MaxEnt and MMP (``irl_gym.trajectory.learn``; the exact tabular solvers for FrozenLake, shaped with the
+  reward's own optimal value at the agent's discount) learn a reward,
 - an SB3 agent trains on it (``irl_gym.sb3.train_on_reward``; the per-env algorithm and steps of ``SETTINGS``),
 - BC clones the demos, and the same SB3 agent trains on the env's true reward for the same steps,
 
-and each is evaluated on 20 held-out episodes (seeds 1000..) on the env's own reward, for ``--seeds`` SB3 (and BC)
+and each is evaluated on 20 held-out episodes (seeds 1000..; FrozenLake: 300, a success rate) on the env's own
+reward, for ``--seeds`` SB3 (and BC)
 seeds. The table gives the normalised return ``(agent - random) / (expert - random)``, mean and range over the
 seeds, and the wall time of learn + one SB3 training per env. Each env's result is written to
 ``OUT/ENV/result.json`` when it finishes; a rerun with the same settings reuses it (resume after an interruption).
@@ -46,6 +48,7 @@ SETTINGS = {
                                  "exploration_fraction": 0.2, "exploration_final_eps": 0.07}},
     "Pendulum-v1": {"algo": "sac", "steps": 20_000},
     "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}, "tabular": True,
+                      "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
                                 "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
     "LunarLander-v3": {"algo": "ppo", "steps": 300_000},
@@ -72,6 +75,7 @@ def norm(x, rnd, exp):
 
 def run_env(env_id: str, args, out: pathlib.Path) -> dict:
     cfg = SETTINGS[env_id]
+    episodes = cfg.get("episodes", args.episodes)  # FrozenLake: a success rate needs more than 20 episodes
     ecfg = env_config(env_id, cfg.get("kwargs"))
     expert = expert_for(env_id, cfg, out)
     ds = out / "demos"
@@ -80,8 +84,8 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
     d = demos_mod.load(path)
     space = make_env(ecfg).action_space
     space.seed(0)
-    ev = {"expert": evaluate(expert, ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"],
-          "random": evaluate(lambda o: space.sample(), ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"]}
+    ev = {"expert": evaluate(expert, ecfg, episodes=episodes, seed=1000)["env_return"]["mean"],
+          "random": evaluate(lambda o: space.sample(), ecfg, episodes=episodes, seed=1000)["env_return"]["mean"]}
     seeds = list(range(args.seeds))
     rows, times = {}, {}
 
@@ -94,14 +98,15 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
             t0 = time.perf_counter()
             model = train_on_reward(reward, ecfg, sb3(s))
             times.setdefault(name, []).append(t_learn + time.perf_counter() - t0)
-            per_seed.append(evaluate(model, ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"])
+            per_seed.append(evaluate(model, ecfg, episodes=episodes, seed=1000)["env_return"]["mean"])
             print(f"   {name} seed {s}: {per_seed[-1]:.1f}", flush=True)
         rows[name] = per_seed
 
     for algo in ("maxent", "mmp"):
         t0 = time.perf_counter()
         if cfg.get("tabular"):
-            reward, _ = learn_tabular(d, make_env(ecfg), algo=algo)
+            gamma = (cfg.get("hyper") or {}).get("gamma", 0.99)  # shaped for the agent's own discount
+            reward, _ = learn_tabular(d, make_env(ecfg), algo=algo, shaping_gamma=gamma if cfg.get("shaping") else None)
         else:
             reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 0), policy_steps=cfg.get("policy_steps", 20_000),
                                              policy_algo=cfg["algo"], workers=args.workers, cache_dir=str(out / "cache")))
@@ -109,12 +114,12 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
     rows["bc"] = []
     for s in seeds:
         t0 = time.perf_counter()
-        rows["bc"].append(evaluate(train_bc(d, BCConfig(seed=s)), ecfg, episodes=args.episodes, seed=1000)["env_return"]["mean"])
+        rows["bc"].append(evaluate(train_bc(d, BCConfig(seed=s)), ecfg, episodes=episodes, seed=1000)["env_return"]["mean"])
         times.setdefault("bc", []).append(time.perf_counter() - t0)
     trained(None, "true reward", 0.0)
     normalised = {k: [norm(v, ev["random"], ev["expert"]) for v in vs] for k, vs in rows.items()}
     return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "rounds": cfg.get("rounds", 0), "demos": args.demos,
-            "seeds": seeds, "episodes": args.episodes, "expert": ev["expert"], "random": ev["random"], "returns": rows,
+            "seeds": seeds, "episodes": episodes, "expert": ev["expert"], "random": ev["random"], "returns": rows,
             "normalised": normalised, "normalised_mean": {k: float(np.mean(v)) for k, v in normalised.items()},
             "wall_s": {k: float(np.mean(v)) for k, v in times.items()}}
 

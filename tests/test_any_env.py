@@ -86,6 +86,13 @@ def test_cli_learn_uses_the_exact_tabular_solver_for_a_finite_model(tmp_path):
     r = load_reward(tmp_path / "r.npz")
     assert r.env["id"] == "FrozenLake-v1" and r.env["kwargs"]["is_slippery"] is False
     assert r.feature_names[:16] == tuple(f"obs[{i}]" for i in range(16))
+    out = _ok(["learn", str(path), "--out", str(tmp_path / "s.npz"), "--shaping-gamma", "0.9"])
+    shaped = load_reward(tmp_path / "s.npz")
+    assert "discount 0.9" in out and json.loads((tmp_path / "s.json").read_text())["shaping_gamma"] == 0.9
+    assert shaped.feature_names[-16:] == tuple(f"prev_obs[{i}]" for i in range(16))
+    assert not np.allclose(shaped.weights[:16], r.weights[:16])  # the potential's g * Phi(s') joined the reward
+    bad = runner.invoke(app, ["learn", str(path), "--out", str(tmp_path / "b.npz"), "--shaping-gamma", "1.5"])
+    assert bad.exit_code == 2 and "--shaping-gamma" in bad.output and not (tmp_path / "b.npz").exists()
 
 
 class _Unseeded(gym.Env):

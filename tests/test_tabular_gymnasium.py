@@ -206,3 +206,56 @@ def test_float64_rows_keep_the_strict_tolerance():
     msg = r"s=3, a=0\) sums to 1\.00000\d+ \(off by \+1e-06\), expected 1 within 1e-08 for float64"
     with pytest.raises(ValueError, match=msg):
         FiniteMDP.from_dense(T, np.full(40, 1 / 40), 5)
+
+
+def test_previous_obs_features_hold_both_observations_and_repeat_the_final_one_when_absorbing():
+    from irl_gym.features import ObservationActionFeatures, make_feature_map
+
+    env = gym.make("FrozenLake-v1")
+    phi = ObservationActionFeatures(env.observation_space, env.action_space, previous_obs=True, absorbing_indicator=True)
+    assert phi.names[-16:] == tuple(f"prev_obs[{i}]" for i in range(16)) and phi.dim == 16 + 4 + 1 + 16
+    x = phi(3, 1, 7)
+    assert x[7] == 1 and x[16 + 1] == 1 and x[-16 + 3] == 1 and x.sum() == 3
+    assert np.array_equal(phi.batch(np.array([3, 5]), np.array([1, 0]), np.array([7, 9])), np.stack([x, phi(5, 0, 9)]))
+    a = phi.absorbing(x)
+    assert a[-16 + 7] == 1 and a[-16 + 3] == 0 and a[:16].argmax() == 7 and a[16:20].sum() == 0 and a[20] == 1
+    assert make_feature_map(phi.config()).names == phi.names
+    with pytest.raises(ValueError, match="previous_obs=True needs use_next_obs=True"):
+        ObservationActionFeatures(env.observation_space, env.action_space, use_next_obs=False, previous_obs=True)
+
+
+def test_shaped_tabular_reward_keeps_the_discounted_optimal_policy_and_pays_its_potential_difference(tmp_path):
+    """Potential shaping with the reward's own optimal value: in the model the best action's expected shaped
+    reward is 0 in every state and the greedy one-step policy is the discounted optimal policy of the plain
+    reward; in the env the wrapper pays r(s') + g Phi(s') - Phi(s), and nothing after a terminal step."""
+    from irl_gym.recording import record_demos
+    from irl_gym.demos import load
+    from irl_gym.tabular.env_learn import learn_tabular, optimal_value
+    from wrappers import LearnedReward
+
+    env = gym.make("FrozenLake-v1")
+    d = load(record_demos("FrozenLake-v1", "random", episodes=6, seed=0, out=tmp_path / "fl"))
+    plain, _ = learn_tabular(d, env)
+    g = 0.9
+    shaped, report = learn_tabular(d, env, shaping_gamma=g)
+    assert report["shaping_gamma"] == g
+    mdp = FiniteMDP.from_gymnasium(env)
+    S, A, T = mdp.n_states, mdp.n_actions, mdp.transitions
+    r = plain.weights[:S]
+    V = optimal_value(mdp, r, g)
+    best = ((T @ r) + g * (T @ V)).reshape(A, S)
+    assert not np.allclose(r, 0) and np.ptp(V) > 0
+    one_step = (T @ shaped.weights[:S]).reshape(A, S) + shaped.weights[-S:][None, :]
+    assert np.abs(one_step.max(axis=0)).max() < 1e-6 * (1 + np.abs(V).max())
+    assert np.array_equal(one_step.argmax(axis=0), best.argmax(axis=0))
+    wrapped = LearnedReward(gym.make("FrozenLake-v1"), shaped, terminal="absorbing", gamma=g, horizon=100)
+    s, _ = wrapped.reset(seed=3)
+    for _ in range(100):
+        s2, rew, term, trunc, _ = wrapped.step(int(wrapped.action_space.sample()))
+        assert rew == pytest.approx(r[s2] + g * V[s2] - V[s], abs=1e-6 * (1 + np.abs(V).max()))
+        if term or trunc:
+            break
+        s = s2
+    assert term  # a random walk on the 4x4 lake ends in a hole or the goal within 100 steps at this seed
+    with pytest.raises(ValueError, match="shaping_gamma"):
+        learn_tabular(d, env, shaping_gamma=1.0)

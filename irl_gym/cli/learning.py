@@ -78,6 +78,7 @@ def learn(
     diagnose_episodes: int = typer.Option(10, min=1, help="highway: held-out starts of the diagnostic (seeds --diagnose-seed, +1, ...)."),
     diagnose_seed: int = typer.Option(100, min=0, help="highway: first held-out reset seed of the diagnostic."),
     diagnose_agent: list[pathlib.Path] = typer.Option([], "--diagnose-agent", help="highway: an agent directory (e.g. an SB3 agent trained on this reward; repeatable) that the diagnostic also drives."),
+    shaping_gamma: Optional[float] = typer.Option(None, help="Finite-model envs (exact tabular maxent/mmp): add potential-based shaping with the learned reward's own optimal value at this discount, in (0, 1). Give the agent's discount (SB3's default 0.99): its optimal policies stay the same and an SB3 agent learns them much faster. Default: no shaping."),
     policy_candidates: list[pathlib.Path] = typer.Option([], "--policy-candidates", help="An agent directory (SB3 agent or BC policy, e.g. one trained on an earlier reward; repeatable): it drives from every demo's start and each drive joins that demo's candidates, so the reward learns to rank what the agent did below the demo (policy-in-the-loop constraint generation; maxent/mmp)."),
 ):
     """Learn a reward from demonstrations: trajectory-level MaxEnt or MMP over candidate sets (highway-env and any
@@ -103,8 +104,11 @@ def learn(
     if not is_highway_env(env_id) and env_id is not None:
         env = make_env(generic_env_config_of(d))
         if has_finite_model(env):
-            _learn_tabular(d, env, algo.value, out)
+            _learn_tabular(d, env, algo.value, out, shaping_gamma)
             return
+    if shaping_gamma is not None:
+        raise typer.BadParameter("shaping applies to envs with a finite model (exact tabular IRL: FrozenLake, Taxi, "
+                                 "CliffWalking)", param_hint="--shaping-gamma")
     for hint, agents in (("--policy-candidates", policy_candidates), ("--diagnose-agent", diagnose_agent)):
         for a in agents:
             try:
@@ -185,17 +189,25 @@ def _learn_cioc(demos_dir: pathlib.Path, reward: RewardKind, out: pathlib.Path, 
     console.print(f"[green]wrote[/] {path} (+ {pathlib.Path(path).with_suffix('.cioc.json').name})")
 
 
-def _learn_tabular(d, env, algo: str, out: pathlib.Path) -> None:
+def _learn_tabular(d, env, algo: str, out: pathlib.Path, shaping_gamma: float | None = None) -> None:
     if algo not in ("maxent", "mmp"):
         raise typer.BadParameter(f"a finite-model env learns with maxent or mmp, got {algo}", param_hint="--algo")
+    if shaping_gamma is not None and not 0 < shaping_gamma < 1:
+        raise typer.BadParameter(f"must lie in (0, 1) (the agent's discount), got {shaping_gamma}", param_hint="--shaping-gamma")
     console.print(f"[cyan]{env.spec.id}[/] has a finite model (P table): exact tabular {algo} "
                   f"(FiniteMDP.from_gymnasium), not sampled candidates")
-    model, report = learn_tabular(d, env, algo=algo)
+    model, report = learn_tabular(d, env, algo=algo, shaping_gamma=shaping_gamma)
     model.env = generic_env_config_of(d)
     path = model.save(out)
     report_path = write_text_atomic(path.with_suffix(".json"), json.dumps(report | {"env_config": model.env}, indent=2))
     console.print(f"[green]wrote[/] {path} and {report_path} ({report['n_states']} states, horizon {report['horizon']}, "
                   f"{report['iterations']} iterations)")
+    if shaping_gamma is None:
+        console.print("for an SB3 agent: --shaping-gamma 0.99 (the agent's discount) adds potential-based shaping, "
+                      "the same optimal policy learned much faster")
+    else:
+        console.print(f"shaped with the reward's own optimal value at discount {shaping_gamma}: train the agent with "
+                      f"gamma {shaping_gamma}")
 
 
 def _print_report(model, report, algo: str) -> None:

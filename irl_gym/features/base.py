@@ -107,6 +107,10 @@ class ObservationActionFeatures:
             ``use_next_obs=False``), as AIRL's disentangled reward is: a linear reward over one-hot actions is a
             state-independent preference for some actions, which a handful of demos can fit by chance (a few
             more right pushes than left in CartPole) and an agent then exploits.
+        previous_obs: with ``use_next_obs``, also the observation the step was taken in (``s``, names
+            ``prev_obs[i]``, appended last), so that a linear reward can hold a potential-based shaping term
+            ``gamma * Phi(s') - Phi(s)`` (:func:`irl_gym.tabular.env_learn.learn_tabular` ``shaping_gamma``). In
+            the absorbing state after a terminal step it repeats the terminal observation.
 
     The spaces may also be given as minari-serialised JSON strings (that is how ``config()`` stores them).
 
@@ -121,7 +125,7 @@ class ObservationActionFeatures:
     kind = "observation_action"
 
     def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True,
-                 squares: bool = False, absorbing_indicator: bool = False, actions: bool = True):
+                 squares: bool = False, absorbing_indicator: bool = False, actions: bool = True, previous_obs: bool = False):
         from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         if isinstance(observation_space, str):
@@ -134,12 +138,18 @@ class ObservationActionFeatures:
         self.squares = bool(squares) and isinstance(observation_space, gym.spaces.Box)
         self.absorbing_indicator = bool(absorbing_indicator)
         self.actions = bool(actions)
+        self.previous_obs = bool(previous_obs)
+        if self.previous_obs and not self.use_next_obs:
+            raise ValueError("previous_obs=True needs use_next_obs=True (the observation the step was taken in is "
+                             "already the feature with use_next_obs=False)")
         n_obs, n_act = _space_size(observation_space), _space_size(action_space) if actions else 0
         self.names = tuple(f"obs[{i}]" for i in range(n_obs)) + tuple(f"action[{i}]" for i in range(n_act))
         if self.squares:
             self.names += tuple(f"obs[{i}]^2" for i in range(n_obs))
         if self.absorbing_indicator:
             self.names += ("absorbing",)
+        if self.previous_obs:
+            self.names += tuple(f"prev_obs[{i}]" for i in range(n_obs))
         self._n_obs, self._n_act = n_obs, n_act
 
     @property
@@ -155,7 +165,7 @@ class ObservationActionFeatures:
             "action_space": serialize_space(self.action_space),
             "use_next_obs": self.use_next_obs,
         } | ({"squares": True} if self.squares else {}) | ({"absorbing_indicator": True} if self.absorbing_indicator else {}) \
-            | ({} if self.actions else {"actions": False})
+            | ({} if self.actions else {"actions": False}) | ({"previous_obs": True} if self.previous_obs else {})
 
     def reset(self, env: gym.Env | None, obs: Any) -> None:
         return None
@@ -176,15 +186,20 @@ class ObservationActionFeatures:
             parts.append(x * x)
         if self.absorbing_indicator:
             parts.append(np.zeros(1))
+        if self.previous_obs:
+            parts.append(self._encode(self.observation_space, obs))
         return np.concatenate(parts)
 
     def absorbing(self, phi: np.ndarray) -> np.ndarray:
         """The absorbing state after a terminal step with features ``phi``. With ``absorbing_indicator``: the final
-        observation stays, no action is taken (its entries 0) and the indicator is 1; without it, ``phi`` repeats."""
+        observation stays, no action is taken (its entries 0) and the indicator is 1; without it, ``phi`` repeats.
+        With ``previous_obs`` the absorbing step is taken in the final observation too."""
         out = np.array(phi, dtype=np.float64, copy=True)
         if self.absorbing_indicator:
             out[self._n_obs : self._n_obs + self._n_act] = 0.0
-            out[-1] = 1.0
+            out[-1 - (self._n_obs if self.previous_obs else 0)] = 1.0
+        if self.previous_obs:
+            out[-self._n_obs :] = out[: self._n_obs]
         return out
 
     def batch(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
@@ -201,4 +216,9 @@ class ObservationActionFeatures:
             parts.append(parts[0] * parts[0])
         if self.absorbing_indicator:
             parts.append(np.zeros((len(parts[0]), 1)))
+        if self.previous_obs:
+            x = np.asarray(obs)
+            space = self.observation_space
+            parts.append(np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)] if isinstance(space, gym.spaces.Discrete)
+                         else x.reshape(len(x), -1).astype(np.float64))
         return np.concatenate(parts, axis=1)
