@@ -9,6 +9,7 @@ record ``--demos`` demonstrations (seeds 0..), written to ``OUT/ENV/demos`` and 
 
 - MaxEnt and MMP (``irl_gym.trajectory.learn``; the exact tabular solvers for FrozenLake, shaped with the
   reward's own optimal value at the agent's discount) learn a reward,
+  (16 proposals per demo; an env's ``rounds`` of policy in the loop and other ``learn`` options in ``SETTINGS``),
 - an SB3 agent trains on it (``irl_gym.sb3.train_on_reward``; the per-env algorithm and steps of ``SETTINGS``),
 - BC clones the demos, and the same SB3 agent trains on the env's true reward for the same steps,
 
@@ -46,7 +47,7 @@ SETTINGS = {
                        "hyper": {"learning_rate": 4e-3, "batch_size": 128, "buffer_size": 10_000, "learning_starts": 1000,
                                  "gamma": 0.98, "target_update_interval": 600, "train_freq": 16, "gradient_steps": 8,
                                  "exploration_fraction": 0.2, "exploration_final_eps": 0.07}},
-    "Pendulum-v1": {"algo": "sac", "steps": 20_000},
+    "Pendulum-v1": {"algo": "sac", "steps": 20_000, "rounds": 1, "policy_steps": 20_000},
     "FrozenLake-v1": {"algo": "dqn", "steps": 50_000, "kwargs": {"map_name": "8x8", "is_slippery": True}, "tabular": True,
                       "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
@@ -109,7 +110,8 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
             reward, _ = learn_tabular(d, make_env(ecfg), algo=algo, shaping_gamma=gamma if cfg.get("shaping") else None)
         else:
             reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 0), policy_steps=cfg.get("policy_steps", 20_000),
-                                             policy_algo=cfg["algo"], workers=args.workers, cache_dir=str(out / "cache")))
+                                             policy_algo=cfg["algo"], workers=args.workers, cache_dir=str(out / "cache"),
+                                             **cfg.get("learn", {})))
         trained(reward, algo, time.perf_counter() - t0)
     rows["bc"] = []
     for s in seeds:
