@@ -4,7 +4,7 @@ usage: python scripts/bench_any_env.py [--envs CartPole-v1 MountainCar-v0 Pendul
                                        [--demos 20] [--seeds 3] [--episodes 20] [--out runs/bench-any-env]
 
 Per env: scripted experts where a short rule solves the env (CartPole, MountainCar, Pendulum; FrozenLake 8x8
-slippery: the optimal policy of its exact model; LunarLander: PPO trained on the true reward by this script)
+slippery: the optimal policy of its exact model; LunarLander: Gymnasium's heuristic lander)
 record ``--demos`` demonstrations (seeds 0..), written to ``OUT/ENV/demos`` and never committed. Then:
 
 - MaxEnt and MMP (``irl_gym.trajectory.learn``; the exact tabular solvers for FrozenLake, shaped with the
@@ -34,10 +34,10 @@ import numpy as np
 from irl_gym import demos as demos_mod
 from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
-from irl_gym.envs.experts import cartpole, frozenlake_8x8, mountaincar, pendulum
+from irl_gym.envs.experts import cartpole, frozenlake_8x8, lunarlander, mountaincar, pendulum
 from irl_gym.envspec import env_config, make_env
 from irl_gym.recording import record_demos
-from irl_gym.sb3 import SB3Config, evaluate, sb3_class, train_on_reward
+from irl_gym.sb3 import SB3Config, evaluate, train_on_reward
 from irl_gym.tabular.env_learn import learn_tabular
 from irl_gym.trajectory.learn import LearnConfig, learn
 
@@ -52,7 +52,9 @@ SETTINGS = {
                       "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
                                 "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
-    "LunarLander-v3": {"algo": "ppo", "steps": 300_000},
+    "LunarLander-v3": {"algo": "ppo", "steps": 300_000, "n_envs": 16,  # rl-baselines3-zoo's PPO for LunarLander
+                       "hyper": {"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4,
+                                 "ent_coef": 0.01}},
 }
 
 
@@ -65,9 +67,9 @@ def expert_for(env_id: str, cfg: dict, out: pathlib.Path):
         return pendulum
     if env_id == "FrozenLake-v1":
         return frozenlake_8x8  # SETTINGS: the 8x8 slippery map
-    model = sb3_class("ppo")("MlpPolicy", make_env(env_config(env_id)), seed=0, verbose=0, device="cpu")
-    model.learn(cfg["steps"] * 2)  # an SB3 expert on the true reward
-    return lambda obs: model.predict(obs, deterministic=True)[0]
+    if env_id == "LunarLander-v3":
+        return lunarlander  # Gymnasium's heuristic lander
+    raise ValueError(f"no expert for {env_id}")
 
 
 def norm(x, rnd, exp):
@@ -91,7 +93,7 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
     rows, times = {}, {}
 
     def sb3(seed):
-        return SB3Config(algo=cfg["algo"], steps=cfg["steps"], hyperparameters=cfg.get("hyper"), seed=seed)
+        return SB3Config(algo=cfg["algo"], steps=cfg["steps"], hyperparameters=cfg.get("hyper"), seed=seed, n_envs=cfg.get("n_envs", 1))
 
     def trained(reward, name, t_learn):
         per_seed = []

@@ -1,5 +1,6 @@
 """Any Gymnasium env from the command line and the API: record -> learn -> train -> evaluate (tiny budgets)."""
 
+import importlib.util
 import json
 
 import gymnasium as gym
@@ -242,5 +243,8 @@ def test_shipped_experts_solve_their_envs():
     assert evaluate(experts.cartpole, {"id": "CartPole-v1", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] == 500
     assert evaluate(experts.mountaincar, {"id": "MountainCar-v0", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] > -150
     assert evaluate(experts.pendulum, {"id": "Pendulum-v1", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"] > -300
+    if importlib.util.find_spec("Box2D") is not None:  # an optional dependency (the test extra has it)
+        ll = evaluate(experts.lunarlander, {"id": "LunarLander-v3", "kwargs": {}}, episodes=3, seed=1000)["env_return"]["mean"]
+        assert ll > 100  # landed (random actions: about -200)
     fl = {"id": "FrozenLake-v1", "kwargs": {"map_name": "8x8", "is_slippery": True}}
     assert evaluate(experts.frozenlake_8x8, fl, episodes=60, seed=1000)["env_return"]["mean"] > 0.4  # random: about 0

@@ -5,7 +5,7 @@ Each is a function of one observation to one action, so ``irl-gym record --polic
 rewards with them. Returns on 20 episodes from seed 1000 (``irl-gym evaluate irl_gym.envs.experts:NAME --env ENV``):
 CartPole-v1 500 (the time limit), MountainCar-v0 -117, Pendulum-v1 -155 (random actions: 23, -200, -1257);
 :func:`frozenlake_8x8` (optimal, from the env's own table) reaches the goal in 59 % of FrozenLake-v1's slippery 8×8
-episodes (300 from seed 1000).
+episodes (300 from seed 1000); :func:`lunarlander` (Gymnasium's heuristic) 223 on LunarLander-v3 (random -204).
 
 Example:
     >>> import gymnasium as gym
@@ -58,3 +58,22 @@ def frozenlake_8x8(obs) -> int:
     """FrozenLake-v1, ``map_name="8x8"``, slippery (the default map): the optimal action for the env's own reward,
     by value iteration on its transition table to the time limit (computed once per process)."""
     return _frozenlake_8x8_actions()[int(obs)]
+
+
+class _Discrete:
+    """What ``heuristic`` reads of the env: a discrete-action lander."""
+
+    continuous = False
+
+    @property
+    def unwrapped(self):
+        return self
+
+
+def lunarlander(obs) -> int:
+    """LunarLander-v3 (discrete actions): Gymnasium's own heuristic lander (``gymnasium.envs.box2d.lunar_lander.heuristic``,
+    a PID rule on the angle and the hover height), mean return 223 on 20 episodes from seed 1000 (one crash);
+    random actions -204. Needs Box2D (``pip install "irl-gym[box2d]"``)."""
+    from gymnasium.envs.box2d.lunar_lander import heuristic  # lazy: Box2D is an optional dependency
+
+    return int(heuristic(_Discrete(), np.asarray(obs, dtype=np.float64)))
