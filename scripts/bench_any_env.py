@@ -52,7 +52,7 @@ SETTINGS = {
                       "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
                                 "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
-    "LunarLander-v3": {"algo": "ppo", "steps": 300_000, "n_envs": 16,  # rl-baselines3-zoo's PPO for LunarLander
+    "LunarLander-v3": {"algo": "ppo", "steps": 1_000_000, "n_envs": 16,  # rl-baselines3-zoo's PPO for LunarLander
                        "hyper": {"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4,
                                  "ent_coef": 0.01}},
 }
