@@ -37,6 +37,8 @@ LEARNERS = ("irl_gym.tabular", "irl_gym.trajectory", "irl_gym.cioc", "irl_gym.bc
 LAZY_OK = ("ray", "stable_baselines3", "torch", "matplotlib", "imageio", "minari", "h5py", "highway_env", "scipy", "pandas",
            "pygame")
 """Heavy dependencies a function may import where it uses them."""
+LAZY_OK_MODULES = ("gymnasium.envs.box2d",)
+"""Modules of an optional dependency (Box2D) that a function imports where it uses them."""
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -170,7 +172,8 @@ def test_function_level_imports_only_for_heavy_dependencies():
     bad = []
     for m, p in MODULES.items():
         for mod, _, in_func, line in _imports(p):
-            if in_func and mod.split(".")[0] not in LAZY_OK and not (m == "wrappers" and mod == "wrappers.sb3"):
+            optional = any(mod == o or mod.startswith(o + ".") for o in LAZY_OK_MODULES)
+            if in_func and mod.split(".")[0] not in LAZY_OK and not optional and not (m == "wrappers" and mod == "wrappers.sb3"):
                 bad.append(f"{p.relative_to(ROOT)}:{line}: import {mod} inside a function")
     assert not bad, "\n".join(bad)
 

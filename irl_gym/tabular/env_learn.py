@@ -52,8 +52,8 @@ def optimal_value(mdp: FiniteMDP, reward_entered: np.ndarray, gamma: float, *, t
     states are worth ``r(T) / (1 - gamma)``.
 
     Raises:
-        ValueError: ``gamma`` outside ``(0, 1)`` or ``reward_entered`` not ``(S,)`` finite; RuntimeError when it
-        does not converge in ``max_iter`` sweeps.
+        ValueError: ``gamma`` outside ``(0, 1)`` or ``reward_entered`` not ``(S,)`` finite.
+        RuntimeError: value iteration does not converge in ``max_iter`` sweeps.
     """
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma must lie in (0, 1) for an infinite-horizon value, got {gamma!r}")
@@ -90,7 +90,7 @@ def learn_tabular(demos, env: gym.Env, *, algo: str = "maxent", horizon: int | N
 
     Raises:
         ValueError: ``algo`` is neither, the env has no finite model, the demos do not fit it, or
-        ``shaping_gamma`` is outside ``(0, 1)``.
+            ``shaping_gamma`` is outside ``(0, 1)``.
     """
     if shaping_gamma is not None and not 0.0 < float(shaping_gamma) < 1.0:
         raise ValueError(f"shaping_gamma must lie in (0, 1) (the agent's discount), got {shaping_gamma!r}")
