@@ -2,6 +2,7 @@
 
 usage: python scripts/bench_any_env.py [--envs CartPole-v1 MountainCar-v0 Pendulum-v1 FrozenLake-v1 LunarLander-v3]
                                        [--demos 20] [--seeds 3] [--episodes 20] [--out runs/bench-any-env]
+                                       [--steps N] [--learn JSON] [--rows maxent mmp bc true]
 
 Per env: scripted experts where a short rule solves the env (CartPole, MountainCar, Pendulum; FrozenLake 8x8
 slippery: the optimal policy of its exact model; LunarLander: Gymnasium's heuristic lander)
@@ -36,6 +37,7 @@ from irl_gym.atomic import write_json_atomic
 from irl_gym.bc import BCConfig, train_bc
 from irl_gym.envs.experts import cartpole, frozenlake_8x8, lunarlander, mountaincar, pendulum
 from irl_gym.envspec import env_config, make_env
+from irl_gym.features import ObservationActionFeatures
 from irl_gym.recording import record_demos
 from irl_gym.sb3 import SB3Config, evaluate, train_on_reward
 from irl_gym.tabular.env_learn import learn_tabular
@@ -76,8 +78,33 @@ def norm(x, rnd, exp):
     return (x - rnd) / (exp - rnd) if exp != rnd else float("nan")
 
 
-def run_env(env_id: str, args, out: pathlib.Path) -> dict:
-    cfg = SETTINGS[env_id]
+ROWS = ("maxent", "mmp", "bc", "true")
+
+
+def effective_settings(env_id: str, args) -> dict:
+    """``SETTINGS[env_id]`` with the command line's ``--steps`` and ``--learn`` over it."""
+    cfg = json.loads(json.dumps(SETTINGS[env_id]))
+    if args.steps is not None:
+        cfg["steps"] = args.steps
+    if args.learn:
+        cfg["learn"] = cfg.get("learn", {}) | args.learn
+    return cfg
+
+
+def learn_options(cfg: dict, d) -> dict:
+    """The env's ``learn`` options for :class:`LearnConfig`; ``"features"`` without a ``"kind"`` is keyword arguments of
+    the default map (``ObservationActionFeatures`` with squares and the absorbing indicator), e.g. ``{"actions": false}``."""
+    opts = dict(cfg.get("learn", {}))
+    for key in ("rounds", "policy_steps"):
+        opts.setdefault(key, cfg.get(key, {"rounds": 0, "policy_steps": 20_000}[key]))
+    feats = opts.get("features")
+    if isinstance(feats, dict) and "kind" not in feats:
+        opts["features"] = ObservationActionFeatures(d.observation_space, d.action_space,
+                                                     **({"squares": True, "absorbing_indicator": True} | feats)).config()
+    return opts
+
+
+def run_env(env_id: str, cfg: dict, args, out: pathlib.Path) -> dict:
     episodes = cfg.get("episodes", args.episodes)  # FrozenLake: a success rate needs more than 20 episodes
     ecfg = env_config(env_id, cfg.get("kwargs"))
     expert = expert_for(env_id, cfg, out)
@@ -105,24 +132,25 @@ def run_env(env_id: str, args, out: pathlib.Path) -> dict:
             print(f"   {name} seed {s}: {per_seed[-1]:.1f}", flush=True)
         rows[name] = per_seed
 
-    for algo in ("maxent", "mmp"):
+    for algo in [a for a in ("maxent", "mmp") if a in args.rows]:
         t0 = time.perf_counter()
         if cfg.get("tabular"):
             gamma = (cfg.get("hyper") or {}).get("gamma", 0.99)  # shaped for the agent's own discount
             reward, _ = learn_tabular(d, make_env(ecfg), algo=algo, shaping_gamma=gamma if cfg.get("shaping") else None)
         else:
-            reward, _ = learn(d, LearnConfig(algo=algo, candidates=16, rounds=cfg.get("rounds", 0), policy_steps=cfg.get("policy_steps", 20_000),
-                                             policy_algo=cfg["algo"], workers=args.workers, cache_dir=str(out / "cache"),
-                                             **cfg.get("learn", {})))
+            opts = {"candidates": 16, "policy_algo": cfg["algo"], "workers": args.workers, "cache_dir": str(out / "cache")}
+            reward, _ = learn(d, LearnConfig(algo=algo, **(opts | learn_options(cfg, d))))
         trained(reward, algo, time.perf_counter() - t0)
-    rows["bc"] = []
-    for s in seeds:
-        t0 = time.perf_counter()
-        rows["bc"].append(evaluate(train_bc(d, BCConfig(seed=s)), ecfg, episodes=episodes, seed=1000)["env_return"]["mean"])
-        times.setdefault("bc", []).append(time.perf_counter() - t0)
-    trained(None, "true reward", 0.0)
+    if "bc" in args.rows:
+        rows["bc"] = []
+        for s in seeds:
+            t0 = time.perf_counter()
+            rows["bc"].append(evaluate(train_bc(d, BCConfig(seed=s)), ecfg, episodes=episodes, seed=1000)["env_return"]["mean"])
+            times.setdefault("bc", []).append(time.perf_counter() - t0)
+    if "true" in args.rows:
+        trained(None, "true reward", 0.0)
     normalised = {k: [norm(v, ev["random"], ev["expert"]) for v in vs] for k, vs in rows.items()}
-    return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "rounds": cfg.get("rounds", 0), "demos": args.demos,
+    return {"env": env_id, "algo": cfg["algo"], "steps": cfg["steps"], "rounds": learn_options(cfg, d)["rounds"], "demos": args.demos,
             "seeds": seeds, "episodes": episodes, "expert": ev["expert"], "random": ev["random"], "returns": rows,
             "normalised": normalised, "normalised_mean": {k: float(np.mean(v)) for k, v in normalised.items()},
             "wall_s": {k: float(np.mean(v)) for k, v in times.items()}}
@@ -146,7 +174,16 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=20, help="held-out episodes per evaluation (seeds 1000..)")
     ap.add_argument("--workers", type=int, default=2, help="rollout worker processes of the learner")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench-any-env"))
+    ap.add_argument("--steps", type=int, default=None, help="SB3 steps of every row (default: the env's SETTINGS)")
+    ap.add_argument("--learn", type=json.loads, default=None,
+                    help='LearnConfig options over the env\'s SETTINGS, a JSON object, e.g. \'{"rounds": 1, "policy_steps": 200000}\' '
+                         'or \'{"features": {"actions": false}}\' (keyword arguments of the default feature map)')
+    ap.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS), help="which rows to measure (default: all)")
     args = ap.parse_args(argv)
+    if args.learn is not None and not isinstance(args.learn, dict):
+        ap.error(f"--learn must be a JSON object, got {args.learn!r}")
+    if args.steps is not None and args.steps < 1:
+        ap.error(f"--steps must be >= 1, got {args.steps}")
     results = []
     for env_id in args.envs:
         if env_id not in SETTINGS:
@@ -155,12 +192,14 @@ def main(argv=None) -> int:
         print(f"== {env_id}", flush=True)
         env_out = args.out / env_id.replace("/", "_")
         done = env_out / "result.json"
-        settings = {"settings": SETTINGS[env_id], "demos": args.demos, "seeds": args.seeds, "episodes": args.episodes}
+        cfg = effective_settings(env_id, args)
+        settings = {"settings": cfg, "demos": args.demos, "seeds": args.seeds, "episodes": args.episodes} \
+            | ({} if list(args.rows) == list(ROWS) else {"rows": sorted(args.rows)})
         if done.is_file() and json.loads(done.read_text()).get("run") == settings:
             print(f"   finished earlier with the same settings: {done}", flush=True)
             results.append(json.loads(done.read_text())["result"])
             continue
-        results.append(run_env(env_id, args, env_out))
+        results.append(run_env(env_id, cfg, args, env_out))
         write_json_atomic(done, {"run": settings, "result": results[-1]})
         print(json.dumps(results[-1]), flush=True)
     print(f"\nnormalised return (agent - random) / (expert - random), mean [min, max] over {args.seeds} SB3/BC seeds;"
@@ -168,10 +207,11 @@ def main(argv=None) -> int:
     print("| env | SB3 | steps | MaxEnt | MMP | BC | SB3 on the true reward | MaxEnt learn + train | MMP learn + train |")
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in results:
-        n = r["normalised"]
-        cell = lambda k: f"{np.mean(n[k]):.2f} [{min(n[k]):.2f}, {max(n[k]):.2f}]"
+        n, w = r["normalised"], r["wall_s"]
+        cell = lambda k: f"{np.mean(n[k]):.2f} [{min(n[k]):.2f}, {max(n[k]):.2f}]" if k in n else "—"
+        wall = lambda k: f"{w[k]:.0f} s" if k in w else "—"
         print(f"| {r['env']} | {r['algo'].upper()} | {r['steps']:,} | {cell('maxent')} | {cell('mmp')} | {cell('bc')} | "
-              f"{cell('true reward')} | {r['wall_s']['maxent']:.0f} s | {r['wall_s']['mmp']:.0f} s |")
+              f"{cell('true reward')} | {wall('maxent')} | {wall('mmp')} |")
     write_json_atomic(args.out / "results.json", results)
     return 0
 
