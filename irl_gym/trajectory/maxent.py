@@ -184,7 +184,7 @@ def fit_maxent_neural(
         loss = loss / n
         loss.backward()
         opt.step()
-        res.objective.append(float(loss))
+        res.objective.append(float(loss.detach()))
         res.gap.append(float(np.mean(gaps)))
         if it >= 50 and abs(res.objective[-51] - res.objective[-1]) < tol * max(1.0, abs(res.objective[-1])):
             res.converged = True
