@@ -172,10 +172,13 @@ class GymDomain:
         return [{"kind": "policy", "agent": str(bc_dir), "digest": d, "epsilon": e, "seed": seed + k} for k, e in enumerate(eps)]
 
     def policy_round(self, reward: RewardModel, demos, env_config: dict, *, horizon: int, round_index: int, seed: int,
-                     steps: int, algo: str, workdir: pathlib.Path, progress: bool = False) -> list[list[dict]]:
-        """An SB3 agent trained on ``reward`` for ``steps``; per demo, the specs of its drives from the demo's start
-        (deterministic, and with ε-random actions 0.1 and 0.3)."""
-        model = train_on_reward(reward, env_config, SB3Config(algo=algo, steps=steps, seed=seed + round_index), progress=progress)
+                     steps: int, algo: str, workdir: pathlib.Path, progress: bool = False,
+                     hyperparameters: dict | None = None, n_envs: int = 1) -> list[list[dict]]:
+        """An SB3 agent (``algo``, ``hyperparameters`` over SB3's defaults, ``n_envs`` envs) trained on ``reward`` for
+        ``steps``; per demo, the specs of its drives from the demo's start (deterministic, and with ε-random actions
+        0.1 and 0.3)."""
+        model = train_on_reward(reward, env_config, SB3Config(algo=algo, steps=steps, seed=seed + round_index,
+                                                              hyperparameters=hyperparameters, n_envs=n_envs), progress=progress)
         workdir = pathlib.Path(workdir)
         workdir.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=".policy-", suffix=".zip", dir=workdir)

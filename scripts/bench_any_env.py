@@ -95,8 +95,8 @@ def learn_options(cfg: dict, d) -> dict:
     """The env's ``learn`` options for :class:`LearnConfig`; ``"features"`` without a ``"kind"`` is keyword arguments of
     the default map (``ObservationActionFeatures`` with squares and the absorbing indicator), e.g. ``{"actions": false}``."""
     opts = dict(cfg.get("learn", {}))
-    for key in ("rounds", "policy_steps"):
-        opts.setdefault(key, cfg.get(key, {"rounds": 0, "policy_steps": 20_000}[key]))
+    opts.setdefault("rounds", cfg.get("rounds", 0))
+    opts.setdefault("policy_steps", cfg.get("policy_steps", 20_000))
     feats = opts.get("features")
     if isinstance(feats, dict) and "kind" not in feats:
         opts["features"] = ObservationActionFeatures(d.observation_space, d.action_space,

@@ -1,5 +1,6 @@
 """Any Gymnasium env from the command line and the API: record -> learn -> train -> evaluate (tiny budgets)."""
 
+import dataclasses
 import importlib.util
 import json
 
@@ -205,6 +206,27 @@ def test_proposal_weights_make_maxent_blind_to_how_many_copies_a_proposal_draws(
         assert f1 == pytest.approx(f3) and np.allclose(g1, g3)
         (u1, _), (u3, _) = nll(once, False, w), nll(thrice, False, w)
         assert abs(u1 - u3) > 1e-3  # uniform weights: the copies do count
+
+
+def test_a_policy_round_trains_its_agent_with_the_given_sb3_settings_and_adds_its_drives(cartpole_demos, tmp_path):
+    from stable_baselines3 import PPO
+
+    d = demos.load(cartpole_demos)
+    hyper = {"n_steps": 64, "batch_size": 32, "gamma": 0.9}
+    cfg = LearnConfig(candidates=3, rounds=1, bc_proposals=0, policy_steps=256, policy_hyperparameters=hyper,
+                      policy_n_envs=2, cache_dir=str(tmp_path / "c"))
+    _, report = learn(d, cfg)
+    (agent,) = (tmp_path / "c" / "policies").glob("policy-*.zip")
+    model = PPO.load(agent)
+    assert (model.gamma, model.n_steps, model.batch_size, model.n_envs) == (0.9, 64, 32, 2)
+    assert len(report.curves) == 2 and np.isfinite(report.curves[0]["plan_feature_gap"])
+    # the round's agent drove from every demo's start (deterministic, ε 0.1, ε 0.3): up to 3 more candidates each
+    before = learn(d, dataclasses.replace(cfg, rounds=0))[1].candidates_per_demo
+    assert all(b < a <= b + 3 for a, b in zip(report.candidates_per_demo, before))
+    with pytest.raises(ValueError, match="policy_n_envs"):
+        LearnConfig(policy_n_envs=0)
+    with pytest.raises(ValueError, match="policy_hyperparameters"):
+        LearnConfig(policy_hyperparameters=[("gamma", 0.9)])
 
 
 def test_learn_config_refuses_unknown_candidate_weights():

@@ -202,23 +202,22 @@ class ObservationActionFeatures:
             out[-self._n_obs :] = out[: self._n_obs]
         return out
 
+    @staticmethod
+    def _encode_batch(space: gym.Space, x: Any) -> np.ndarray:
+        """:meth:`_encode` of ``N`` values at once: ``(N, n)``."""
+        x = np.asarray(x)
+        if isinstance(space, gym.spaces.Discrete):
+            return np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)]
+        return x.reshape(len(x), -1).astype(np.float64)
+
     def batch(self, obs: np.ndarray, actions: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
         """Vectorised form: ``(N, ...)`` arrays in, ``(N, dim)`` out (used by vector reward wrappers)."""
-        o = next_obs if self.use_next_obs else obs
-        parts = []
-        for space, x in ((self.observation_space, o), (self.action_space, actions))[: 2 if self.actions else 1]:
-            x = np.asarray(x)
-            if isinstance(space, gym.spaces.Discrete):
-                parts.append(np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)])
-            else:
-                parts.append(x.reshape(len(x), -1).astype(np.float64))
+        x = self._encode_batch(self.observation_space, next_obs if self.use_next_obs else obs)
+        parts = [x, self._encode_batch(self.action_space, actions)] if self.actions else [x]
         if self.squares:
-            parts.append(parts[0] * parts[0])
+            parts.append(x * x)
         if self.absorbing_indicator:
-            parts.append(np.zeros((len(parts[0]), 1)))
+            parts.append(np.zeros((len(x), 1)))
         if self.previous_obs:
-            x = np.asarray(obs)
-            space = self.observation_space
-            parts.append(np.eye(int(space.n))[x.astype(np.int64).reshape(-1) - int(space.start)] if isinstance(space, gym.spaces.Discrete)
-                         else x.reshape(len(x), -1).astype(np.float64))
+            parts.append(self._encode_batch(self.observation_space, obs))
         return np.concatenate(parts, axis=1)

@@ -93,6 +93,10 @@ class LearnConfig:
             (with ε-random actions) added to every demo's candidates; 0: none.
         policy_steps / policy_algo: for a domain without a planner, the SB3 steps and algorithm of each
             constraint-generation round's agent, trained on the current reward (policy in the loop).
+        policy_hyperparameters / policy_n_envs: that agent's SB3 keyword arguments over the algorithm's defaults (e.g.
+            a tuned set such as rl-baselines3-zoo's) and its parallel envs; ``None`` / 1 (default): SB3's defaults,
+            one env. A round's agent must be strong enough to find what the current reward pays for, or the round
+            adds nothing the candidates did not already rule out.
         candidate_weights: MaxEnt's importance weights of the candidates by how they were proposed.
             ``"uniform"`` (default): every candidate counts once (the candidate set is the support).
             ``"proposal"``: each proposal (perturbed replays, random actions, BC, each policy round, plans, each
@@ -138,6 +142,8 @@ class LearnConfig:
     bc_proposals: int = 4
     policy_steps: int = 20_000
     policy_algo: str = "ppo"
+    policy_hyperparameters: dict | None = None
+    policy_n_envs: int = 1
     candidate_weights: str = "uniform"
     feature_tolerance: float | None = None
     refine_rounds: int = 0
@@ -164,8 +170,11 @@ class LearnConfig:
             raise ValueError(f"candidates must be ≥ 1, got {self.candidates}")
         if self.reserve < 0:
             raise ValueError(f"reserve must be ≥ 0, got {self.reserve}")
-        if self.bc_proposals < 0 or self.policy_steps < 1:
-            raise ValueError(f"bc_proposals ≥ 0 and policy_steps ≥ 1 required, got {self.bc_proposals}, {self.policy_steps}")
+        if self.bc_proposals < 0 or self.policy_steps < 1 or self.policy_n_envs < 1:
+            raise ValueError(f"bc_proposals ≥ 0, policy_steps ≥ 1 and policy_n_envs ≥ 1 required, got {self.bc_proposals}, "
+                             f"{self.policy_steps}, {self.policy_n_envs}")
+        if self.policy_hyperparameters is not None and not isinstance(self.policy_hyperparameters, dict):
+            raise ValueError(f"policy_hyperparameters must be a dict of SB3 arguments, got {self.policy_hyperparameters!r}")
         if self.feature_tolerance is not None and not self.feature_tolerance > 0:
             raise ValueError(f"feature_tolerance must be > 0 or None, got {self.feature_tolerance!r}")
         if self.refine_rounds < 0 or self.refine_beam < 1 or self.refine_reserve < 0:
@@ -434,7 +443,9 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
-                                           steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress)
+                                           steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress,
+                                           **({"hyperparameters": cfg.policy_hyperparameters} if cfg.policy_hyperparameters else {}),
+                                           **({"n_envs": cfg.policy_n_envs} if cfg.policy_n_envs != 1 else {}))
             drives = cached_map("candidates", [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss], cfg.cache_dir,
                                 workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
             drives = _labelled(drives, [f"policy round {rnd + 1}"] * len(drives))
