@@ -18,7 +18,8 @@ and each is evaluated on 20 held-out episodes (seeds 1000..; FrozenLake: 300, a 
 reward, for ``--seeds`` SB3 (and BC)
 seeds. The table gives the normalised return ``(agent - random) / (expert - random)``, mean and range over the
 seeds, and the wall time of learn + one SB3 training per env. Each env's result is written to
-``OUT/ENV/result.json`` when it finishes; a rerun with the same settings reuses it (resume after an interruption).
+``OUT/ENV/result.json`` when it finishes (each learned reward to ``OUT/ENV/reward-ALGO.npz``, the trajectory
+learners' reports to ``learn-ALGO.json``); a rerun with the same settings reuses it (resume after an interruption).
 """
 
 from __future__ import annotations
@@ -43,6 +44,9 @@ from irl_gym.sb3 import SB3Config, evaluate, train_on_reward
 from irl_gym.tabular.env_learn import learn_tabular
 from irl_gym.trajectory.learn import LearnConfig, learn
 
+LUNAR_PPO = {"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4, "ent_coef": 0.01}
+"""rl-baselines3-zoo's PPO for LunarLander (with 16 envs)."""
+
 SETTINGS = {
     "CartPole-v1": {"algo": "ppo", "steps": 60_000},
     "MountainCar-v0": {"algo": "dqn", "steps": 100_000, "rounds": 1, "policy_steps": 30_000,
@@ -54,9 +58,9 @@ SETTINGS = {
                       "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
                                 "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
-    "LunarLander-v3": {"algo": "ppo", "steps": 1_000_000, "n_envs": 16,  # rl-baselines3-zoo's PPO for LunarLander
-                       "hyper": {"n_steps": 1024, "batch_size": 64, "gae_lambda": 0.98, "gamma": 0.999, "n_epochs": 4,
-                                 "ent_coef": 0.01}},
+    "LunarLander-v3": {"algo": "ppo", "steps": 1_000_000, "n_envs": 16, "hyper": LUNAR_PPO, "rounds": 2,
+                       "policy_steps": 300_000,  # a state-only reward, corrected by two rounds of the zoo's PPO
+                       "learn": {"features": {"actions": False}, "policy_hyperparameters": LUNAR_PPO, "policy_n_envs": 16}},
 }
 
 
@@ -139,7 +143,9 @@ def run_env(env_id: str, cfg: dict, args, out: pathlib.Path) -> dict:
             reward, _ = learn_tabular(d, make_env(ecfg), algo=algo, shaping_gamma=gamma if cfg.get("shaping") else None)
         else:
             opts = {"candidates": 16, "policy_algo": cfg["algo"], "workers": args.workers, "cache_dir": str(out / "cache")}
-            reward, _ = learn(d, LearnConfig(algo=algo, **(opts | learn_options(cfg, d))))
+            reward, report = learn(d, LearnConfig(algo=algo, **(opts | learn_options(cfg, d))))
+            write_json_atomic(out / f"learn-{algo}.json", json.loads(report.to_json()))
+        reward.save(out / f"reward-{algo}.npz")  # to look into what the agent was trained on
         trained(reward, algo, time.perf_counter() - t0)
     if "bc" in args.rows:
         rows["bc"] = []
