@@ -64,6 +64,23 @@ def test_cli_record_learn_train_evaluate_on_cartpole(cartpole_demos, tmp_path):
     assert out["env_return"]["per_episode"] == out["episode_length"]["per_episode"]
 
 
+def test_cli_learn_takes_default_map_options_and_the_policy_rounds_sb3_settings(cartpole_demos, tmp_path):
+    from stable_baselines3 import PPO
+
+    reward_file, cache = tmp_path / "r.npz", tmp_path / "cache"
+    _ok(["learn", str(cartpole_demos), "--out", str(reward_file), "--candidates", "3", "--rounds", "1",
+         "--features", '{"actions": false}', "--policy-steps", "128", "--n-envs", "2",
+         "--hyperparameters", '{"n_steps": 64, "batch_size": 32, "gamma": 0.95}', "--cache-dir", str(cache)])
+    names = load_reward(reward_file).feature_names
+    assert "absorbing" in names and "obs[2]^2" in names and not any(n.startswith("action") for n in names)
+    (agent,) = (cache / "policies").glob("policy-*.zip")
+    model = PPO.load(agent)  # the round's agent: Discrete actions, so PPO, with the given settings
+    assert (model.gamma, model.n_steps, model.n_envs) == (0.95, 64, 2)
+    bad = runner.invoke(app, ["learn", str(cartpole_demos), "--out", str(tmp_path / "b.npz"), "--rounds", "0",
+                              "--features", '{"bogus": 1}', "--cache-dir", str(cache)])
+    assert bad.exit_code == 2 and "--features" in bad.output and not (tmp_path / "b.npz").exists()
+
+
 def test_cli_evaluates_random_and_function_policies(tmp_path):
     rnd = json.loads(_ok(["evaluate", "random", "--env", "CartPole-v1", "--episodes", "4", "--json"]))
     f = tmp_path / "p.py"

@@ -7,6 +7,7 @@ import pathlib
 from enum import Enum
 from typing import Optional
 
+import gymnasium as gym
 import typer
 from rich.table import Table
 
@@ -59,17 +60,17 @@ def learn(
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
     no_cache: bool = typer.Option(False, "--no-cache", help="Do not read or write the candidate cache."),
     seed: int = typer.Option(0, help="Seed of the proposal library."),
-    features: str = typer.Option("auto", help="Feature map to learn over: auto (highway: highway_style for demos recorded with the highway map, else the recorded one; other envs: the recorded one, else observation and action with squares and an absorbing indicator), recorded, a registered kind (e.g. highway_style) or a feature-map config as a JSON object."),
+    features: str = typer.Option("auto", help="Feature map to learn over: auto (highway: highway_style for demos recorded with the highway map, else the recorded one; other envs: the recorded one, else observation and action with squares and an absorbing indicator), recorded, a registered kind (e.g. highway_style), a feature-map config as a JSON object, or (other envs) a JSON object without a kind: options of that default map, e.g. '{\"actions\": false}' for a state-only reward."),
     crash: str = typer.Option("auto", help="Episodes that end early: auto (highway: infeasible; other envs: absorbing), infeasible (crashed candidates leave the support; the reward gets a crash_reward) or absorbing (valued as the absorbing state to the horizon)."),
-    policy_steps: int = typer.Option(20_000, min=1, help="Other envs: SB3 steps of each round's agent trained on the current reward (policy in the loop)."),
+    policy_steps: int = typer.Option(20_000, min=1, help="Other envs: SB3 steps of each round's agent trained on the current reward (policy in the loop; its algorithm --rl-algo, its settings --hyperparameters and --n-envs)."),
     backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " Candidate rollouts and plans (--workers at a time); the candidate cache is read and written here."),
     ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
     candidate_weights: str = typer.Option("uniform", help="maxent: importance weights of the candidates by how they were proposed: uniform (each counts once) or proposal (each proposal, e.g. perturbed replays, random actions, BC, a policy round, gets the same total weight)."),
     gp_beta: str = typer.Option("select", help="--algo cioc --reward gp: the GP residual's capacity (kernel scale β): select (by leave-one-scene-out likelihood on the demos; 0 = linear is a candidate), learned (under its prior, no selection) or a fixed β >= 0."),
     steps: Optional[int] = typer.Option(None, min=1, help="airl, preferences: SB3 env steps of the generator / the agent trained in the loop (default 100000)."),
-    rl_algo: RLChoice = typer.Option(RLChoice.auto, help="airl, preferences: the SB3 agent (auto: ppo for Discrete actions, sac for Box)."),
-    n_envs: Optional[int] = typer.Option(None, min=1, help="airl, preferences: the agent's parallel envs (default 8 for ppo, 1 for sac)."),
-    hyperparameters: Optional[str] = typer.Option(None, help='airl, preferences: SB3 keyword arguments of the agent over the defaults, JSON object or file.'),
+    rl_algo: RLChoice = typer.Option(RLChoice.auto, help="airl, preferences, and maxent/mmp's policy rounds on envs other than highway: the SB3 agent (auto: ppo for Discrete actions, sac for Box)."),
+    n_envs: Optional[int] = typer.Option(None, min=1, help="airl, preferences: the agent's parallel envs (default 8 for ppo, 1 for sac); maxent/mmp: the policy rounds' agent's (default 1)."),
+    hyperparameters: Optional[str] = typer.Option(None, help='airl, preferences, and maxent/mmp\'s policy rounds: SB3 keyword arguments of the agent over the defaults, JSON object or file.'),
     policy_out: Optional[pathlib.Path] = typer.Option(None, help="airl, preferences: also write the SB3 agent trained with the reward (the generator) as an agent directory here."),
     comparisons: Optional[int] = typer.Option(None, min=0, help="preferences: synthetic oracle queries in total (default 200; 0 with --preferences: learn from those labels alone)."),
     fragment_length: Optional[int] = typer.Option(None, min=1, help="preferences: steps per trajectory fragment (default 50; a --preferences file's own length must match)."),
@@ -117,6 +118,7 @@ def learn(
                 raise typer.BadParameter(f"{a}: not an agent directory ({e})", param_hint=hint) from None
     if feature_tolerance is not None and not feature_tolerance > 0:
         raise typer.BadParameter(f"must be > 0, got {feature_tolerance}", param_hint="--feature-tolerance")
+    policy_algo = rl_algo.value if rl_algo != RLChoice.auto else "sac" if isinstance(d.action_space, gym.spaces.Box) else "ppo"
     try:
         cfg = LearnConfig(algo=algo.value, candidates=candidates, rounds=rounds, beam=beam, reserve=reserve, workers=workers,
                           cache_dir=None if no_cache else str(cache_dir or default_cache_dir()), seed=seed,
@@ -124,7 +126,8 @@ def learn(
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
                           policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights,
                           feature_tolerance=feature_tolerance, refine_rounds=refine_rounds, refine_beam=refine_beam,
-                          refine_reserve=refine_reserve)
+                          refine_reserve=refine_reserve, policy_algo=policy_algo,
+                          policy_hyperparameters=parse_json_option(hyperparameters, "--hyperparameters"), policy_n_envs=n_envs or 1)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
     model, report = learn_reward(d, cfg, progress=True)
@@ -166,6 +169,13 @@ def _features_option(features: str, d, env_id: str | None) -> dict | None:
     if features == "recorded":
         return None
     cfg = parse_json_option(features, "--features") if features.lstrip().startswith("{") else {"kind": features}
+    if "kind" not in cfg and not is_highway_env(env_id):  # options of the default map, e.g. {"actions": false}
+        try:
+            return ObservationActionFeatures(d.observation_space, d.action_space,
+                                             **({"squares": True, "absorbing_indicator": True} | cfg)).config()
+        except (ValueError, TypeError) as e:
+            raise typer.BadParameter(f"options of the default feature map (observation_action): {e}",
+                                     param_hint="--features") from None
     try:
         make_feature_map(cfg)
     except (ValueError, TypeError) as e:
