@@ -25,6 +25,7 @@ import os
 import pathlib
 import shutil
 import tempfile
+import zipfile
 from typing import Any
 
 import gymnasium as gym
@@ -43,8 +44,25 @@ _POLICIES: dict[str, Any] = {}  # per process: loaded proposal policies by path
 
 
 def digest(path: pathlib.Path) -> str:
-    """SHA-256 of a file's bytes (a proposal policy's identity in the candidate cache)."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    """A proposal policy's identity in the candidate cache: SHA-256 of its content.
+
+    Zip archives (``.npz`` BC policies, SB3 ``.zip`` agents) are hashed member by member, not as bytes: a zip entry
+    carries the time it was written, and SB3's ``data`` member the training's wall-clock times (``start_time``, the
+    episode-info buffer), so the same seeded training saved twice would get two names and miss the cache. An SB3
+    agent is its weights (``policy.pth`` and the other tensors); its ``data`` member is left out.
+    """
+    path = pathlib.Path(path)
+    h = hashlib.sha256()
+    if zipfile.is_zipfile(path):
+        with zipfile.ZipFile(path) as z:
+            names = sorted(z.namelist())
+            for name in names:
+                if name == "data" and "policy.pth" in names:
+                    continue
+                h.update(name.encode() + b"\0" + z.read(name))
+    else:
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _random_action(space: gym.Space, rng: np.random.Generator):

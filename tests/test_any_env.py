@@ -246,6 +246,27 @@ def test_a_policy_round_trains_its_agent_with_the_given_sb3_settings_and_adds_it
         LearnConfig(policy_hyperparameters=[("gamma", 0.9)])
 
 
+def test_a_policy_digest_is_its_content_not_when_it_was_saved(tmp_path):
+    import zipfile
+
+    from stable_baselines3 import PPO
+
+    from irl_gym.gym_domain import digest
+
+    def trained(seed, name):
+        model = PPO("MlpPolicy", "CartPole-v1", n_steps=32, batch_size=32, seed=seed, device="cpu")
+        model.learn(64)
+        model.save(tmp_path / name)
+        return digest(tmp_path / f"{name}.zip")
+
+    assert trained(0, "a") == trained(0, "b") != trained(1, "c")  # the zips' bytes differ in wall-clock times
+    assert (tmp_path / "a.zip").read_bytes() != (tmp_path / "b.zip").read_bytes()
+    for name, when in (("x.npz", (2020, 1, 1, 0, 0, 0)), ("y.npz", (2021, 6, 1, 12, 0, 0))):
+        with zipfile.ZipFile(tmp_path / name, "w") as z:
+            z.writestr(zipfile.ZipInfo("w.npy", date_time=when), b"weights")
+    assert digest(tmp_path / "x.npz") == digest(tmp_path / "y.npz")
+
+
 def test_learn_config_refuses_unknown_candidate_weights():
     with pytest.raises(ValueError, match="candidate_weights"):
         LearnConfig(candidate_weights="balanced")
