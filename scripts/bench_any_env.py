@@ -131,6 +131,7 @@ def run_env(env_id: str, cfg: dict, args, out: pathlib.Path) -> dict:
         for s in seeds:
             t0 = time.perf_counter()
             model = train_on_reward(reward, ecfg, sb3(s))
+            model.save(out / f"agent-{name.replace(' ', '-')}-seed{s}.zip")  # to look into what it learned
             times.setdefault(name, []).append(t_learn + time.perf_counter() - t0)
             per_seed.append(evaluate(model, ecfg, episodes=episodes, seed=1000)["env_return"]["mean"])
             print(f"   {name} seed {s}: {per_seed[-1]:.1f}", flush=True)

@@ -196,6 +196,35 @@ def test_state_only_features_drop_the_action_everywhere():
     assert make_feature_map(state.config()).names == state.names and "actions" not in full.config()
 
 
+def test_final_obs_features_value_where_an_episode_ends_apart_from_the_way_there():
+    from irl_gym.features import absorbing_features, make_feature_map
+
+    env = gym.make("CartPole-v1")
+    base = ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True,
+                                     previous_obs=True)
+    f = ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True,
+                                  previous_obs=True, final_obs=True)
+    final = [i for i, n in enumerate(f.names) if n.startswith("final_obs")]
+    assert [f.names[i] for i in final] == [f"final_obs[{i}]" for i in range(4)] + [f"final_obs[{i}]^2" for i in range(4)]
+    o, o2 = np.array([0.1, -0.2, 0.03, 0.4]), np.array([0.2, -0.1, 0.05, 0.3])
+    phi = f(o, 1, o2)
+    keep = [i for i in range(f.dim) if i not in final]
+    assert not phi[final].any()  # 0 on every step: the per-step reward is the base map's
+    np.testing.assert_array_equal(phi[keep], base(o, 1, o2))
+    np.testing.assert_array_equal(f.batch(o[None], np.array([1]), o2[None])[0], phi)
+    ab = absorbing_features(f, phi)
+    np.testing.assert_array_equal(ab[final], np.concatenate([o2, o2 * o2]))  # the terminal observation and its squares
+    np.testing.assert_array_equal(ab[keep], base.absorbing(base(o, 1, o2)))
+    assert make_feature_map(f.config()).names == f.names
+    # a reward on the final observation alone tells two endings apart and pays nothing on the way
+    w = np.zeros(f.dim)
+    w[f.names.index("final_obs[2]^2")] = -1.0
+    r = LinearReward(w, f.names, feature_map=f.config())
+    upright, tipped = f(o, 0, np.array([0.0, 0.0, 0.01, 0.0])), f(o, 0, np.array([0.0, 0.0, 0.2, 0.0]))
+    assert r(np.stack([upright, tipped])).tolist() == [0.0, 0.0]
+    assert r(absorbing_features(f, upright)[None])[0] > r(absorbing_features(f, tipped)[None])[0]
+
+
 def test_proposal_weights_make_maxent_blind_to_how_many_copies_a_proposal_draws():
     """With ``candidate_weights="proposal"`` a proposal that draws the same trajectory three times weighs what it
     weighs with one draw; with uniform weights the copies pull the fit towards themselves."""

@@ -111,6 +111,11 @@ class ObservationActionFeatures:
             ``prev_obs[i]``, appended last), so that a linear reward can hold a potential-based shaping term
             ``gamma * Phi(s') - Phi(s)`` (:func:`irl_gym.tabular.env_learn.learn_tabular` ``shaping_gamma``). In
             the absorbing state after a terminal step it repeats the terminal observation.
+        final_obs: also the absorbing state's own copy of the final observation (names ``final_obs[i]``, and
+            ``final_obs[i]^2`` with ``squares``; before ``prev_obs``): 0 on every step, the terminal observation in
+            the absorbing state after a terminal step (:meth:`absorbing`). A linear reward can then value where an
+            episode ends apart from the states on the way: LunarLander's lander at rest on the pad against a crash
+            beside it, which the per-step weights (shared with flight) rank only weakly.
 
     The spaces may also be given as minari-serialised JSON strings (that is how ``config()`` stores them).
 
@@ -125,7 +130,8 @@ class ObservationActionFeatures:
     kind = "observation_action"
 
     def __init__(self, observation_space: gym.Space | str, action_space: gym.Space | str, use_next_obs: bool = True,
-                 squares: bool = False, absorbing_indicator: bool = False, actions: bool = True, previous_obs: bool = False):
+                 squares: bool = False, absorbing_indicator: bool = False, actions: bool = True, previous_obs: bool = False,
+                 final_obs: bool = False):
         from minari.serialization import deserialize_space  # lazy: heavy dependency, imported where used
 
         if isinstance(observation_space, str):
@@ -139,6 +145,7 @@ class ObservationActionFeatures:
         self.absorbing_indicator = bool(absorbing_indicator)
         self.actions = bool(actions)
         self.previous_obs = bool(previous_obs)
+        self.final_obs = bool(final_obs)
         if self.previous_obs and not self.use_next_obs:
             raise ValueError("previous_obs=True needs use_next_obs=True (the observation the step was taken in is "
                              "already the feature with use_next_obs=False)")
@@ -148,6 +155,12 @@ class ObservationActionFeatures:
             self.names += tuple(f"obs[{i}]^2" for i in range(n_obs))
         if self.absorbing_indicator:
             self.names += ("absorbing",)
+        self._final = len(self.names)
+        if self.final_obs:
+            self.names += tuple(f"final_obs[{i}]" for i in range(n_obs))
+            if self.squares:
+                self.names += tuple(f"final_obs[{i}]^2" for i in range(n_obs))
+        self._n_final = len(self.names) - self._final
         if self.previous_obs:
             self.names += tuple(f"prev_obs[{i}]" for i in range(n_obs))
         self._n_obs, self._n_act = n_obs, n_act
@@ -165,7 +178,8 @@ class ObservationActionFeatures:
             "action_space": serialize_space(self.action_space),
             "use_next_obs": self.use_next_obs,
         } | ({"squares": True} if self.squares else {}) | ({"absorbing_indicator": True} if self.absorbing_indicator else {}) \
-            | ({} if self.actions else {"actions": False}) | ({"previous_obs": True} if self.previous_obs else {})
+            | ({} if self.actions else {"actions": False}) | ({"previous_obs": True} if self.previous_obs else {}) \
+            | ({"final_obs": True} if self.final_obs else {})
 
     def reset(self, env: gym.Env | None, obs: Any) -> None:
         return None
@@ -186,6 +200,8 @@ class ObservationActionFeatures:
             parts.append(x * x)
         if self.absorbing_indicator:
             parts.append(np.zeros(1))
+        if self.final_obs:
+            parts.append(np.zeros(self._n_final))
         if self.previous_obs:
             parts.append(self._encode(self.observation_space, obs))
         return np.concatenate(parts)
@@ -193,11 +209,15 @@ class ObservationActionFeatures:
     def absorbing(self, phi: np.ndarray) -> np.ndarray:
         """The absorbing state after a terminal step with features ``phi``. With ``absorbing_indicator``: the final
         observation stays, no action is taken (its entries 0) and the indicator is 1; without it, ``phi`` repeats.
-        With ``previous_obs`` the absorbing step is taken in the final observation too."""
+        With ``previous_obs`` the absorbing step is taken in the final observation too; with ``final_obs`` its own
+        copy of the final observation (and squares) holds the observation block of ``phi``."""
         out = np.array(phi, dtype=np.float64, copy=True)
         if self.absorbing_indicator:
             out[self._n_obs : self._n_obs + self._n_act] = 0.0
-            out[-1 - (self._n_obs if self.previous_obs else 0)] = 1.0
+            out[self._final - 1] = 1.0
+        if self.final_obs:
+            n, k = self._n_obs, self._n_obs + self._n_act  # the squares block starts after the actions
+            out[self._final : self._final + self._n_final] = np.concatenate([phi[:n], phi[k : k + n]]) if self.squares else phi[:n]
         if self.previous_obs:
             out[-self._n_obs :] = out[: self._n_obs]
         return out
@@ -218,6 +238,8 @@ class ObservationActionFeatures:
             parts.append(x * x)
         if self.absorbing_indicator:
             parts.append(np.zeros((len(x), 1)))
+        if self.final_obs:
+            parts.append(np.zeros((len(x), self._n_final)))
         if self.previous_obs:
             parts.append(self._encode_batch(self.observation_space, obs))
         return np.concatenate(parts, axis=1)
