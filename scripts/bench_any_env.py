@@ -58,8 +58,8 @@ SETTINGS = {
                       "shaping": True, "episodes": 300,
                       "hyper": {"learning_rate": 1e-3, "buffer_size": 50_000, "learning_starts": 1000, "exploration_fraction": 0.3,
                                 "exploration_final_eps": 0.05, "target_update_interval": 1000, "train_freq": 4, "gamma": 0.99}},
-    "LunarLander-v3": {"algo": "ppo", "steps": 1_000_000, "n_envs": 16, "hyper": LUNAR_PPO, "rounds": 2,
-                       "policy_steps": 300_000,  # a state-only reward, corrected by two rounds of the zoo's PPO
+    "LunarLander-v3": {"algo": "ppo", "steps": 1_000_000, "n_envs": 16, "hyper": LUNAR_PPO, "rounds": 4,
+                       "policy_steps": 300_000,  # a state-only reward, corrected by four rounds of the zoo's PPO
                        "learn": {"features": {"actions": False}, "policy_hyperparameters": LUNAR_PPO, "policy_n_envs": 16}},
 }
 
