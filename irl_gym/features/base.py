@@ -114,8 +114,8 @@ class ObservationActionFeatures:
         final_obs: also the absorbing state's own copy of the final observation (names ``final_obs[i]``, and
             ``final_obs[i]^2`` with ``squares``; before ``prev_obs``): 0 on every step, the terminal observation in
             the absorbing state after a terminal step (:meth:`absorbing`). A linear reward can then value where an
-            episode ends apart from the states on the way: LunarLander's lander at rest on the pad against a crash
-            beside it, which the per-step weights (shared with flight) rank only weakly.
+            episode ends apart from the states on the way there (at rest on a landing pad against a crash beside
+            it), which the per-step weights value alike.
 
     The spaces may also be given as minari-serialised JSON strings (that is how ``config()`` stores them).
 
