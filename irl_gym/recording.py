@@ -112,7 +112,7 @@ def _features(spec: Any, env: gym.Env) -> Any:
         if isinstance(env.observation_space, supported) and isinstance(env.action_space, supported):
             # the generic default of the learners: squares let a linear reward prefer an entry near 0, the absorbing
             # indicator value an episode's end (failing CartPole, reaching MountainCar's goal) on its own
-            return ObservationActionFeatures(env.observation_space, env.action_space, squares=True, absorbing_indicator=True)
+            return ObservationActionFeatures.default(env.observation_space, env.action_space)
         return None
     if spec is None or isinstance(spec, FeatureMap):
         return spec

@@ -103,8 +103,7 @@ def learn_options(cfg: dict, d) -> dict:
     opts.setdefault("policy_steps", cfg.get("policy_steps", 20_000))
     feats = opts.get("features")
     if isinstance(feats, dict) and "kind" not in feats:
-        opts["features"] = ObservationActionFeatures(d.observation_space, d.action_space,
-                                                     **({"squares": True, "absorbing_indicator": True} | feats)).config()
+        opts["features"] = ObservationActionFeatures.default(d.observation_space, d.action_space, **feats).config()
     return opts
 
 

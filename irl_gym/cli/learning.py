@@ -165,14 +165,13 @@ def _features_option(features: str, d, env_id: str | None) -> dict | None:
             return {"kind": "highway_style"} if recorded == "highway" else None
         if d.feature_map_config is not None and d[0].features is not None:
             return None
-        return ObservationActionFeatures(d.observation_space, d.action_space, squares=True, absorbing_indicator=True).config()
+        return ObservationActionFeatures.default(d.observation_space, d.action_space).config()
     if features == "recorded":
         return None
     cfg = parse_json_option(features, "--features") if features.lstrip().startswith("{") else {"kind": features}
     if "kind" not in cfg and not is_highway_env(env_id):  # options of the default map, e.g. {"actions": false}
         try:
-            return ObservationActionFeatures(d.observation_space, d.action_space,
-                                             **({"squares": True, "absorbing_indicator": True} | cfg)).config()
+            return ObservationActionFeatures.default(d.observation_space, d.action_space, **cfg).config()
         except (ValueError, TypeError) as e:
             raise typer.BadParameter(f"options of the default feature map (observation_action): {e}",
                                      param_hint="--features") from None

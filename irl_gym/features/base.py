@@ -165,6 +165,12 @@ class ObservationActionFeatures:
             self.names += tuple(f"prev_obs[{i}]" for i in range(n_obs))
         self._n_obs, self._n_act = n_obs, n_act
 
+    @classmethod
+    def default(cls, observation_space: gym.Space | str, action_space: gym.Space | str, **options) -> "ObservationActionFeatures":
+        """The generic envs' default map: with ``squares`` and ``absorbing_indicator`` (what ``record`` and ``learn`` use
+        when nothing else is given); ``options`` are keyword arguments over it, e.g. ``actions=False``."""
+        return cls(observation_space, action_space, **({"squares": True, "absorbing_indicator": True} | options))
+
     @property
     def dim(self) -> int:
         return len(self.names)

@@ -444,8 +444,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
                                            steps=cfg.policy_steps, algo=cfg.policy_algo, workdir=workdir, progress=progress,
-                                           **({"hyperparameters": cfg.policy_hyperparameters} if cfg.policy_hyperparameters else {}),
-                                           **({"n_envs": cfg.policy_n_envs} if cfg.policy_n_envs != 1 else {}))
+                                           hyperparameters=cfg.policy_hyperparameters, n_envs=cfg.policy_n_envs)
             drives = cached_map("candidates", [job(ep, sp) for ep, ss in zip(demos, round_specs) for sp in ss], cfg.cache_dir,
                                 workers=cfg.workers, progress=progress, desc=f"policy round {rnd + 1}", unit="traj")
             drives = _labelled(drives, [f"policy round {rnd + 1}"] * len(drives))
