@@ -168,3 +168,54 @@ def test_style_features_extend_the_base_map_with_speed_and_headway_bumps():
     assert np.all(stopped[nb : nb + len(SPEED_CENTRES_MPS)] == 0) and stopped[0] == 0 and stopped[style.names.index("collision")] == y[style.names.index("collision")]
     with pytest.raises(ValueError, match="speed_width"):
         HighwayStyleFeatures(speed_width=0)
+
+
+def test_lane_change_gain_is_the_front_headway_a_lane_change_bought():
+    from irl_gym.highway.features import HighwayStyleFeatures
+
+    plain, gain = HighwayStyleFeatures(), HighwayStyleFeatures(lane_change_gain=True)
+    assert gain.names == plain.names + ("lane_change_gain",) and gain.dim == plain.dim + 1
+    assert make_feature_map(gain.config()).names == gain.names and "lane_change_gain" not in plain.config()
+    env = make_highway_env({"duration": 15, "vehicles_count": 12})
+    change, hw = plain.names.index("lane_change"), plain.names.index("front_headway")
+    gains = []
+    for seed in (0, 1):
+        obs, _ = env.reset(seed=seed)
+        u = env.unwrapped
+        expert = StyleExpert("aggressive")
+        expert.reset(seed)
+        plain.reset(u, obs)
+        gain.reset(u, obs)
+        prev, done = gain._prev_headway, False
+        while not done:
+            a = expert(obs, u)
+            obs, _, term, trunc, _ = env.step(a)
+            x, y = plain(None, a, obs, u), gain(None, a, obs, u)
+            done = term or trunc
+            np.testing.assert_array_equal(y[:-1], x)  # the 24 features unchanged
+            assert y[-1] == (min(max(x[hw] - prev, 0.0), 1.0) if x[change] else 0.0)
+            if x[change]:
+                gains.append(y[-1])
+            prev = x[hw]
+        assert gain.absorbing(y)[-1] == 0.0
+    env.close()
+    assert len(gains) >= 2 and np.mean(gains) > 0.05  # the passing driver's lane changes buy headway
+    with pytest.raises(ValueError, match="lane_change_gain"):
+        HighwayStyleFeatures(lane_change_gain="yes")
+
+
+def test_style_profiles_read_the_reward_over_speed_and_headway():
+    from irl_gym.highway.features import HighwayStyleFeatures, style_profiles
+
+    fm, names = HighwayStyleFeatures().config(), HighwayStyleFeatures.names
+    w = np.zeros(len(names))
+    w[names.index("headway_1")] = 2.0
+    w[names.index("front_headway")] = -1.0  # free road costs 1 per step
+    w[names.index("speed")] = 40.0  # 1 per m/s
+    prof = style_profiles(w, names, fm)
+    speeds, headways = dict(map(tuple, prof["speed"])), dict(map(tuple, prof["headway"]))
+    assert speeds[20.0] == pytest.approx(20.0) and speeds[30.0] - speeds[20.0] == pytest.approx(10.0)
+    assert max(headways, key=headways.get) == 1.0 and headways[5.0] == pytest.approx(-1.0)
+    wide = style_profiles(w, names, HighwayStyleFeatures(headway_width=0.6).config())
+    assert dict(map(tuple, wide["headway"]))[1.5] > headways[1.5]  # a wider bump reaches further
+    assert style_profiles(w[:13], HighwayFeatures.names, HighwayFeatures().config()) is None

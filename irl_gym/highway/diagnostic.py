@@ -36,6 +36,7 @@ from irl_gym.highway.comparison import STYLE_KEYS
 from irl_gym.highway.domain import HIGHWAY, policy_actions, proposal_library
 from irl_gym.highway.env import make_highway_env
 from irl_gym.highway.experts import STYLES
+from irl_gym.highway.features import style_profiles
 from irl_gym.highway.metrics import rollout_episodes, style_metrics
 from irl_gym.highway.planner_eval import OpenLoop, plan_actions
 from irl_gym.rewards import RewardModel
@@ -244,10 +245,11 @@ def diagnose(reward: RewardModel, *, style: str | None = None, demos=None, seeds
     planner_keys_ok = all(e <= KEY_METRIC_TOLERANCE for e in sources["planner"]["key_metric_rel_error"].values())
     findings = findings_of(float(margin.mean()), planner_keys_ok, lik["reference"])
     verdict = findings[0] if findings else "ok"
+    profiles = style_profiles(reward.weights, reward.feature_names, fmap) if hasattr(reward, "weights") else None
     return {"reference": reference, "style": style, "seeds": list(map(int, seeds)), "horizon": H,
             "feature_names": list(reward.feature_names), "key_metrics": list(keys), "sources": sources,
             "paired": paired, "likelihood": lik, "findings": findings, "verdict": verdict,
-            "planner_key_metrics_ok": bool(planner_keys_ok)}
+            "planner_key_metrics_ok": bool(planner_keys_ok)} | ({"profiles": profiles} if profiles else {})
 
 
 def findings_of(planner_margin: float, planner_keys_ok: bool, likelihood: dict) -> list[str]:
@@ -309,6 +311,13 @@ def format_diagnostic(diag: dict, *, max_features: int | None = None) -> str:
               f"Reference among {lk['mean_candidates']:.0f} candidates per start: mean log-likelihood "
               f"{lk['mean_log_likelihood']:.2f} (uniform {lk['uniform_log_likelihood']:.2f}), top-1 {100 * lk['top1']:.0f} %, "
               f"mean rank {lk['mean_rank']:.1f}.", ""]
+    for name, unit in (("speed", "m/s"), ("headway", "s")):
+        prof = (diag.get("profiles") or {}).get(name)
+        if prof:
+            lines.append(f"Learned reward per step over the {name} [{unit}]: "
+                         + " ".join(f"{x:g}: {r:+.2f}" for x, r in prof) + ".")
+    if diag.get("profiles"):
+        lines.append("")
     if diag["findings"]:
         lines += ["Findings:"] + [f"- {FINDINGS[f]}" for f in diag["findings"]]
     else:

@@ -241,9 +241,17 @@ class HighwayStyleFeatures(HighwayFeatures):
     (width ``speed_width`` m/s) and ``headway_<c>`` for ``c`` in :data:`HEADWAY_CENTRES_S` (width
     ``headway_width`` s; the headway is the one of ``front_headway``, ``5 s`` with no car ahead).
 
+    With ``lane_change_gain`` one more feature follows the bumps: ``lane_change_gain``, the front headway a lane
+    change bought, ``lane_change * clip(h - h_prev, 0, 1)`` with ``h`` the ``front_headway`` feature after the step
+    and ``h_prev`` the one before it (in the lane the ego left). ``lane_change`` alone pays or charges every lane
+    change alike, so a reward over it can only prefer changing lanes more or less often; with the gain it can pay
+    for a change that leaves a slow car behind and charge one that buys nothing, which is how a driver who passes
+    to go faster chooses when to change lanes.
+
     Args:
         speed_width: width of the speed bumps [m/s], > 0.
         headway_width: width of the headway bumps [s], > 0.
+        lane_change_gain: add the ``lane_change_gain`` feature (default ``False``: the 24 features above).
         **kwargs: :class:`HighwayFeatures` options.
 
     Example:
@@ -257,30 +265,55 @@ class HighwayStyleFeatures(HighwayFeatures):
     _STOPPED = ("speed", "lane_change") + tuple(f"speed_{c:g}" for c in SPEED_CENTRES_MPS)
     _BASE = [HighwayFeatures.names.index(n) for n in STYLE_BASE_NAMES]
     _SPEED, _HEADWAY = HighwayFeatures.names.index("speed"), HighwayFeatures.names.index("front_headway")
+    _CHANGE = HighwayFeatures.names.index("lane_change")
 
-    def __init__(self, speed_width: float = 1.25, headway_width: float = 0.3, **kwargs):
+    def __init__(self, speed_width: float = 1.25, headway_width: float = 0.3, lane_change_gain: bool = False, **kwargs):
         super().__init__(**kwargs)
         for name, value in (("speed_width", speed_width), ("headway_width", headway_width)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"HighwayStyleFeatures {name} must be a positive number, got {value!r}")
+        if not isinstance(lane_change_gain, bool):
+            raise ValueError(f"HighwayStyleFeatures lane_change_gain must be true or false, got {lane_change_gain!r}")
         self.speed_width = float(speed_width)
         self.headway_width = float(headway_width)
+        self.lane_change_gain = lane_change_gain
+        if lane_change_gain:
+            self.names = type(self).names + ("lane_change_gain",)
+            self._STOPPED = type(self)._STOPPED + ("lane_change_gain",)
+        self._prev_headway: float | None = None
         self._speed_c = np.asarray(SPEED_CENTRES_MPS)
         self._headway_c = np.asarray(HEADWAY_CENTRES_S)
 
     def config(self) -> dict[str, Any]:
-        return super().config() | {"kind": self.kind, "speed_width": self.speed_width, "headway_width": self.headway_width}
+        return super().config() | {"kind": self.kind, "speed_width": self.speed_width, "headway_width": self.headway_width} | (
+            {"lane_change_gain": True} if self.lane_change_gain else {})
+
+    def reset(self, env, obs: Any = None) -> None:
+        """Sync the per-episode memory (previous lane, speed and front headway) to ``env``'s current state."""
+        super().reset(env, obs)
+        if self.lane_change_gain:
+            st = _read_state(env)
+            own = st["own"]
+            headway = own.front_gap / max(st["speed"], 1.0) if own.has_front else HEADWAY_CAP_S
+            self._prev_headway = min(headway, HEADWAY_CAP_S) / HEADWAY_CAP_S
 
     def __call__(self, obs: Any, action: Any, next_obs: Any, env=None) -> np.ndarray:
-        """Features of the transition that just happened in ``env`` (unwrapped, after the step): ``(24,) float64``."""
+        """Features of the transition that just happened in ``env`` (unwrapped, after the step): ``(24,) float64``
+        (``(25,)`` with ``lane_change_gain``)."""
         base = super().__call__(obs, action, next_obs, env)
         speed = base[self._SPEED] * self.speed_scale
         headway = base[self._HEADWAY] * HEADWAY_CAP_S
-        return np.concatenate([
+        parts = [
             base[self._BASE],
             np.exp(-0.5 * ((speed - self._speed_c) / self.speed_width) ** 2),
             np.exp(-0.5 * ((headway - self._headway_c) / self.headway_width) ** 2),
-        ])
+        ]
+        if self.lane_change_gain:
+            h, prev = float(base[self._HEADWAY]), self._prev_headway
+            changed = float(base[self._CHANGE])
+            parts.append([0.0 if prev is None else changed * min(max(h - prev, 0.0), 1.0)])
+            self._prev_headway = h
+        return np.concatenate(parts)
 
 
 @register_feature_map("highway_measurements")
@@ -343,3 +376,54 @@ class HighwayMeasurements(_HighwayMap):
             ],
             dtype=np.float64,
         )
+
+
+PROFILE_SPEEDS_MPS: tuple[float, ...] = tuple(float(v) for v in range(16, 32))
+"""Forward speeds at which :func:`style_profiles` reads a reward's speed profile [m/s]."""
+PROFILE_HEADWAYS_S: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+"""Front time headways at which :func:`style_profiles` reads a reward's headway profile [s] (5 s: free road)."""
+
+
+def style_profiles(weights, feature_names, feature_map: dict) -> dict[str, list[list[float]]] | None:
+    """What a linear reward over :class:`HighwayStyleFeatures` pays per step for a forward speed and for a front
+    time headway: the ``speed`` feature with the speed bumps, and ``front_headway`` with the headway bumps, each
+    read at :data:`PROFILE_SPEEDS_MPS` / :data:`PROFILE_HEADWAYS_S` (the other features held fixed).
+
+    Bumps let the reward prefer a set-point, but with nothing tying neighbouring bumps together the fit can also
+    make a profile that swings between them (a deep trough between two of the meta-action target speeds, say), which
+    a planner steps around and an RL agent is trapped by; the profile shows that at a glance.
+
+    Args:
+        weights: the reward's per-feature weights (reward, not cost: :attr:`irl_gym.rewards.LinearReward.weights`).
+        feature_names: their names.
+        feature_map: the reward's feature-map config.
+
+    Returns:
+        ``{"speed": [[v, r], ...], "headway": [[h, r], ...]}``, or ``None`` when ``feature_map`` is not a
+        ``highway_style`` config.
+
+    Example:
+        >>> fm = HighwayStyleFeatures().config()
+        >>> w = [1.0 if n == "speed_25" else 0.0 for n in HighwayStyleFeatures.names]
+        >>> prof = style_profiles(w, HighwayStyleFeatures.names, fm)
+        >>> max(prof["speed"], key=lambda p: p[1])[0]
+        25.0
+    """
+    if not isinstance(feature_map, dict) or feature_map.get("kind") != HighwayStyleFeatures.kind:
+        return None
+    from irl_gym.features.base import make_feature_map
+
+    fmap = make_feature_map(feature_map)
+    w = dict(zip(feature_names, np.asarray(weights, dtype=np.float64)))
+    sw, hw = fmap.speed_width, fmap.headway_width
+
+    def speed_r(v: float) -> float:
+        return w.get("speed", 0.0) * v / fmap.speed_scale + sum(
+            w.get(f"speed_{c:g}", 0.0) * np.exp(-0.5 * ((v - c) / sw) ** 2) for c in SPEED_CENTRES_MPS)
+
+    def headway_r(h: float) -> float:
+        return w.get("front_headway", 0.0) * min(h, HEADWAY_CAP_S) / HEADWAY_CAP_S + sum(
+            w.get(f"headway_{c:g}", 0.0) * np.exp(-0.5 * ((h - c) / hw) ** 2) for c in HEADWAY_CENTRES_S)
+
+    return {"speed": [[v, float(speed_r(v))] for v in PROFILE_SPEEDS_MPS],
+            "headway": [[h, float(headway_r(h))] for h in PROFILE_HEADWAYS_S]}
