@@ -27,6 +27,21 @@ class AlgoOrAll(str, Enum):
     all = "all"
 
 
+def features_option(text: str) -> dict:
+    """``--features``: a JSON object of :class:`~irl_gym.highway.features.HighwayStyleFeatures` options, or a whole
+    feature-map config (with ``kind``); checked by building the map."""
+    from irl_gym.features import make_feature_map
+
+    opts = parse_json_option(text, "--features")
+    if not isinstance(opts, dict):
+        raise typer.BadParameter("expected a JSON object of feature-map options", param_hint="--features")
+    config = opts if "kind" in opts else {"kind": "highway_style", **opts}
+    try:
+        return make_feature_map(config).config()
+    except (TypeError, ValueError) as e:
+        raise typer.BadParameter(f"{config}: {e}", param_hint="--features") from None
+
+
 @app.command()
 def run(
     style: StyleOrAll = typer.Option(StyleOrAll.tailgating, help="Style(s) to learn."),
@@ -57,6 +72,7 @@ def run(
     seed: int = typer.Option(0, help="Seed of demos, proposals, SB3 and BC."),
     backend: Optional[Backend] = typer.Option(None, help=BACKEND_HELP + " The SB3 agents train as tasks of N_ENVS CPUs each, rollouts, plans and evaluations as tasks of one; the report is written here."),
     ray_address: Optional[str] = typer.Option(None, help=RAY_ADDRESS_HELP),
+    features: Optional[str] = typer.Option(None, help="The style features' options as a JSON object, e.g. '{\"speed_width\": 2.5, \"headway_width\": 0.5}' (wider speed and headway bumps) or '{\"lane_change_gain\": true}'; a JSON object with a kind: that feature map (default: highway_style with its defaults)."),
     rl_seeds: int = typer.Option(1, min=1, help="SB3 agents per learned reward, at seeds SEED, SEED+1, ...: each gets its own table row (irl-ALGO-seedN) and the report counts how many meet the bar."),
 ):
     """The main job: record demos -> learn rewards -> train SB3 agents -> BC -> evaluate -> report."""
@@ -98,6 +114,8 @@ def run(
         if not 0 < rl_crash_risk < 1:
             raise typer.BadParameter(f"must be in (0, 1), got {rl_crash_risk}", param_hint="--rl-crash-risk")
         kw["rl_crash_risk"] = rl_crash_risk
+    if features is not None:
+        kw["features"] = features_option(features)
     cfg = RunConfig.quick(**kw) if quick else RunConfig.full(**kw) if full else RunConfig.from_flat(**kw)
     try:
         results = run_pipeline(out, cfg, progress=True, log=lambda m: console.print(f"[bold cyan]run[/] {m}"))

@@ -159,9 +159,17 @@ def learn_settings(cfg: RunConfig, algo: str) -> dict:
     lc = cfg.learn
     return {"algo": algo, "demos": cfg.demos, "candidates": lc.candidates, "rounds": lc.rounds, "beam": lc.beam,
             "reserve": lc.reserve, "seed": cfg.seed, "plan_demos": lc.plan_demos, "crash": lc.crash,
-            "features": None if lc.features is None else lc.features["kind"]} | (
+            "features": _features_setting(lc.features)} | (
         {"refine_rounds": lc.refine_rounds, "refine_beam": lc.refine_beam, "refine_reserve": lc.refine_reserve}
         if lc.refine_rounds else {}) | ({"feature_tolerance": lc.feature_tolerance} if lc.feature_tolerance else {})
+
+
+def _features_setting(features: dict | None):
+    """A feature-map config as a run records it: its kind alone when it has no options (as runs always recorded
+    it), else the whole config, so that a run resumed with other feature options does not reuse the reward."""
+    if features is None:
+        return None
+    return features["kind"] if set(features) == {"kind"} else dict(features)
 
 
 def rl_seeds_of(cfg: RunConfig) -> list[int]:
