@@ -120,7 +120,9 @@ def _job(job: dict) -> dict:
         t_train = json.loads(done.read_text())["train_s"]
     else:
         t0 = time.perf_counter()
-        tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], eval_every=max(job["steps"] // 4, 1),
+        evals = ({"keep_best": True, "eval_every": job["eval_every"], "eval_seeds": tuple(job["eval_seeds"])} if job.get("keep_best")
+                 else {"eval_every": max(job["steps"] // 4, 1)})
+        tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], **evals,
                          checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
                          reward_scale="huber", hyperparameters=job.get("hyperparameters"))
         train_agent(job["reward"], agent, tc, progress=False)
@@ -143,7 +145,8 @@ def _job(job: dict) -> dict:
 
 def _comparable(job: dict) -> dict:
     """What an agent was trained with (a finished agent is reused only for the same)."""
-    return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+    return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | (
+        {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -165,6 +168,11 @@ def main(argv=None) -> int:
     ap.add_argument("--rl-hyperparameters", default=None, metavar="JSON",
                     help="SB3 DQN arguments over irl-gym's defaults, e.g. '{\"gamma\": 0.95}' (the discount also sets the crash "
                          "value's horizon and the Huber scale)")
+    ap.add_argument("--keep-best", action="store_true",
+                    help="keep each agent's policy with the best learned return over its evaluations (TrainConfig.keep_best)")
+    ap.add_argument("--eval-every", type=int, default=5000, help="with --keep-best: steps between evaluations")
+    ap.add_argument("--eval-seeds", nargs=2, type=int, default=[200, 210], metavar=("FIRST", "STOP"),
+                    help="with --keep-best: the evaluations' reset seeds (apart from the held-out ones)")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnostic, with the agent among its sources")
@@ -225,7 +233,8 @@ def main(argv=None) -> int:
         print(f"{key:30s} reward on its demos: {item['demo_return']:.4f} per step", flush=True)
         jobs_of[base] = {"reward": str(rpath), "agent": str(args.out / "agents" / name), "steps": args.steps, "rl_seed": rl_seed,
                          "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds, "hyperparameters": hyper,
-                         "style": item["style"]}
+                         "style": item["style"]} | ({"keep_best": True, "eval_every": args.eval_every, "eval_seeds": list(range(*args.eval_seeds))}
+                                                     if args.keep_best else {})
         jobs.append(jobs_of[base])
         keys.append((key, base))
 

@@ -255,3 +255,39 @@ def test_overlapped_dqn_makes_sb3s_gradient_steps_while_the_envs_step(tmp_path, 
     with pytest.raises(ValueError, match="overlap"):
         train_agent(highway_reward, tmp_path / "bad", TrainConfig(algo="dqn", steps=50, n_envs=1, env_config=TINY, eval_every=0,
                                                                    checkpoint_every=0, overlap=True), progress=False)
+
+
+def test_keep_best_keeps_the_evaluation_with_the_highest_learned_return(tmp_path, highway_reward):
+    from stable_baselines3 import DQN
+
+    from irl_gym.highway import make_highway_env
+    from irl_gym.highway.metrics import rollout_episodes
+    from irl_gym.highway.training import valued_return
+    from irl_gym.rewards import load_reward
+
+    cfg = TrainConfig(steps=400, env_config=TINY, eval_every=100, eval_seeds=(200, 201), checkpoint_every=0, keep_best=True)
+    out = train_agent(highway_reward, tmp_path / "best", cfg, progress=False)
+    best = json.loads((out / "agent.json").read_text())["best_eval"]
+    history = json.loads((out / "eval_history.json").read_text())["history"]
+    assert best["valued_return"] == max(h["valued_return"] for h in history)
+    assert best["timesteps"] == next(h["timesteps"] for h in history if h["valued_return"] == best["valued_return"])
+    assert not (out / "best_model.zip").exists()
+    reward = load_reward(highway_reward)
+    env = make_highway_env(TINY)
+    eps = rollout_episodes(env, DQN.load(out / "model.zip", device="cpu"), [200, 201], features=HighwayFeatures())
+    env.close()
+    assert np.mean([valued_return(reward, ep, horizon_of(TINY)) for ep in eps]) == pytest.approx(best["valued_return"])
+    with pytest.raises(ValueError, match="keep_best"):
+        train_agent(highway_reward, tmp_path / "x", TrainConfig(steps=10, env_config=TINY, eval_every=0, keep_best=True))
+
+
+def test_valued_return_values_a_crash_to_the_horizon():
+    import types
+
+    from irl_gym.highway.training import valued_return
+
+    reward = LinearReward([1.0], ["one"])
+    ep = types.SimpleNamespace(features=np.ones((4, 1)), terminated=True)
+    reward.crash_reward = -2.0
+    assert valued_return(reward, ep, 10) == 3.0 + 7 * -2.0  # 3 steps driven, the crash step and 6 more at -2
+    assert valued_return(reward, types.SimpleNamespace(features=np.ones((4, 1)), terminated=False), 10) == 4.0

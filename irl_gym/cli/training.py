@@ -49,6 +49,7 @@ def train(
     crash_risk: Optional[float] = typer.Option(None, help="highway, with --demos and crash valuation infeasible: the crash risk q in (0, 1) never worth a gain; the crash is worth lo - (hi - lo)(1 - q)/q per step (lo, hi: the demos' per-step learned rewards), in place of the reward's crash_reward (default: the reward's crash_reward, which is q = 1/2 over the learner's support)."),
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway: highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
     overlap: bool = typer.Option(False, "--overlap", help="highway DQN with --n-envs ≥ 2: run each gradient step while the envs step (more steps/s; each gradient step samples the buffer one transition earlier than SB3's own loop)."),
+    keep_best: bool = typer.Option(False, "--keep-best", help="highway: keep the policy of the --eval-every evaluation with the highest learned return (a crash valued as in training) instead of the last one; agent.json records which."),
 ):
     """Train an unmodified SB3 agent on a learned reward: in the env the reward was learned in (any Gymnasium env,
     or highway-env), or in --env."""
@@ -67,6 +68,8 @@ def train(
         raise typer.BadParameter(f"highway-env agents are dqn or ppo, got {algo.value}", param_hint="--algo")
     if overlap and (algo.value != "dqn" or n_envs < 2):
         raise typer.BadParameter("--overlap overlaps DQN's gradient steps with --n-envs ≥ 2 envs", param_hint="--overlap")
+    if keep_best and eval_every < 1:
+        raise typer.BadParameter("--keep-best picks among the --eval-every evaluations: give --eval-every ≥ 1", param_hint="--keep-best")
     cfg = parse_json_option(env_config, "--env-config")
     if cfg is None:
         report = reward_file.with_suffix(".json")
@@ -75,7 +78,7 @@ def train(
     path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
                                                      terminal=terminal, eval_every=eval_every, demos=demos,
                                                      crash_risk=crash_risk, reward_scale=reward_scale_option(reward_scale),
-                                                     hyperparameters=hyper, overlap=overlap),
+                                                     hyperparameters=hyper, overlap=overlap, keep_best=keep_best),
                        progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 

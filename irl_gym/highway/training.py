@@ -125,6 +125,12 @@ class TrainConfig:
             steps on the same schedule (``train_freq``, ``learning_starts``), each one transition behind SB3's own
             loop. The SB3 ``DQN`` is unmodified (:class:`OverlappedTraining`, a vec-env wrapper, makes the calls).
             ``False`` (default): SB3's own loop.
+        keep_best: keep the policy of the evaluation (every ``eval_every`` steps on ``eval_seeds``, and the final one)
+            with the highest learned return, a crash valued as the agent is trained (the crash step and every step
+            after it to the horizon at the reward's crash value), as ``model.zip``; ``agent.json`` records which
+            (``best_eval``). A DQN's last policy is not its best: under a learned tailgating reward one agent followed
+            77 % of the time at 75·10³ steps and 44 % at 10⁵. It selects by the learned reward only (no expert, no env
+            reward). ``False`` (default): the last policy.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -149,6 +155,7 @@ class TrainConfig:
     torch_threads: int | None = 1
     hyperparameters: dict | None = None
     overlap: bool = False
+    keep_best: bool = False
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -216,7 +223,10 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     n_demo = 0
     if trans is not None:
         n_demo = prefill_replay_buffer(model, trans)
-    style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward)
+    if cfg.keep_best and not cfg.eval_every:
+        raise ValueError("keep_best picks among the periodic evaluations: eval_every must be ≥ 1")
+    style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward, horizon=H,
+                                 best_path=out / "best_model.zip" if cfg.keep_best else None)
     callbacks = [style_cb]
     if cfg.checkpoint_every:
         callbacks.append(CheckpointCallback(max(cfg.checkpoint_every // cfg.n_envs, 1), str(out / "checkpoints"), name_prefix="model"))
@@ -232,6 +242,11 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     if cfg.eval_every:
         style_cb.evaluate()  # the final policy too
     model.save(out / "model.zip")
+    best = style_cb.best
+    if cfg.keep_best and best is not None and best["timesteps"] != style_cb.history[-1]["timesteps"]:
+        os.replace(out / "best_model.zip", out / "model.zip")
+    elif cfg.keep_best:
+        (out / "best_model.zip").unlink(missing_ok=True)
     venv.close()
     write_json_atomic(out / "eval_history.json", {"history": style_cb.history})
     if pathlib.Path(reward_file).resolve() != (out / "reward.npz").resolve():
@@ -241,6 +256,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         "observation": observation_config(cfg.env_config), "steps": cfg.steps, "n_envs": cfg.n_envs, "seed": cfg.seed,
         "terminal": terminal, "hyperparameters": hyper,
         "net_arch": list(cfg.net_arch), **({"overlap": True} if cfg.overlap else {}),
+        **({"best_eval": best} if cfg.keep_best else {}),
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
@@ -402,9 +418,11 @@ class StyleEvalCallback(BaseCallback):
         reward: the learned reward model (for the learned return of evaluation episodes), or ``None``.
     """
 
-    def __init__(self, env_config, eval_seeds, eval_every: int, reward=None, verbose: int = 0):
+    def __init__(self, env_config, eval_seeds, eval_every: int, reward=None, verbose: int = 0, *, horizon: int | None = None,
+                 best_path=None):
         super().__init__(verbose)
         self.env_config, self.eval_seeds, self.eval_every, self.reward = env_config, list(eval_seeds), int(eval_every), reward
+        self.horizon, self.best_path, self.best = horizon, best_path, None
         self._learned = None
         self._env = None
         self._last_eval = 0
@@ -444,5 +462,22 @@ class StyleEvalCallback(BaseCallback):
         if features is not None:
             row["learned_return"] = float(np.mean([self.reward(ep.features).sum() for ep in eps]))
             self.logger.record("eval/learned_return", row["learned_return"])
+            row["valued_return"] = float(np.mean([valued_return(self.reward, ep, self.horizon) for ep in eps]))
+            self.logger.record("eval/valued_return", row["valued_return"])
+            if self.best_path is not None and (self.best is None or row["valued_return"] > self.best["valued_return"]):
+                self.best = {"timesteps": row["timesteps"], "valued_return": row["valued_return"]}
+                self.model.save(self.best_path)
         self.history.append(row)
         return row
+
+
+def valued_return(reward, ep, horizon: int | None = None) -> float:
+    """An episode's learned return as the agent is trained on it: the steps driven, and after a crash (``ep.terminated``,
+    the reward with a ``crash_reward``) the crash step and every step after it to ``horizon`` at ``crash_reward``
+    (:class:`wrappers.LearnedReward` ``terminal="infeasible"``)."""
+    r = np.asarray(reward(ep.features), dtype=np.float64)
+    crash = getattr(reward, "crash_reward", None)
+    if ep.terminated and crash is not None:
+        T = len(r)
+        return float(r[: T - 1].sum() + ((T if horizon is None else int(horizon)) - T + 1) * float(crash))
+    return float(r.sum())
