@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from irl_gym.cli.common import BACKEND_HELP, RAY_ADDRESS_HELP, Backend, StyleOrAll, app, console, parse_json_option, reward_scale_option, use_backend
+from irl_gym.features import make_feature_map
 from irl_gym.highway.experts import STYLES
 from irl_gym.highway.pipeline import run as run_pipeline
 from irl_gym.highway.resume import StageMismatch
@@ -30,8 +31,6 @@ class AlgoOrAll(str, Enum):
 def features_option(text: str) -> dict:
     """``--features``: a JSON object of :class:`~irl_gym.highway.features.HighwayStyleFeatures` options, or a whole
     feature-map config (with ``kind``); checked by building the map."""
-    from irl_gym.features import make_feature_map
-
     opts = parse_json_option(text, "--features")
     if not isinstance(opts, dict):
         raise typer.BadParameter("expected a JSON object of feature-map options", param_hint="--features")

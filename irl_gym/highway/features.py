@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from irl_gym.features.base import register_feature_map
+from irl_gym.features.base import make_feature_map, register_feature_map
 from irl_gym.highway import scene
 
 HEADWAY_CAP_S = 5.0
@@ -411,8 +411,6 @@ def style_profiles(weights, feature_names, feature_map: dict) -> dict[str, list[
     """
     if not isinstance(feature_map, dict) or feature_map.get("kind") != HighwayStyleFeatures.kind:
         return None
-    from irl_gym.features.base import make_feature_map
-
     fmap = make_feature_map(feature_map)
     w = dict(zip(feature_names, np.asarray(weights, dtype=np.float64)))
     sw, hw = fmap.speed_width, fmap.headway_width

@@ -128,9 +128,9 @@ class TrainConfig:
         keep_best: keep the policy of the evaluation (every ``eval_every`` steps on ``eval_seeds``, and the final one)
             with the highest learned return, a crash valued as the agent is trained (the crash step and every step
             after it to the horizon at the reward's crash value), as ``model.zip``; ``agent.json`` records which
-            (``best_eval``). A DQN's last policy is not its best: under a learned tailgating reward one agent followed
-            77 % of the time at 75·10³ steps and 44 % at 10⁵. It selects by the learned reward only (no expert, no env
-            reward). ``False`` (default): the last policy.
+            (``best_eval``). A DQN's last policy is not its best: under a learned tailgating reward one agent
+            followed the car ahead 77 % of the time on three evaluation seeds at 75·10³ steps, its last policy 44 %.
+            It selects by the learned reward only (no expert, no env reward). ``False`` (default): the last policy.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
