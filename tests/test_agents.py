@@ -261,33 +261,40 @@ def test_keep_best_keeps_the_evaluation_with_the_highest_learned_return(tmp_path
     from stable_baselines3 import DQN
 
     from irl_gym.highway import make_highway_env
+    from irl_gym.highway.crash import learned_return
     from irl_gym.highway.metrics import rollout_episodes
-    from irl_gym.highway.training import valued_return
     from irl_gym.rewards import load_reward
 
-    cfg = TrainConfig(steps=400, env_config=TINY, eval_every=100, eval_seeds=(200, 201), checkpoint_every=0, keep_best=True)
+    cfg = TrainConfig(steps=400, env_config=TINY, eval_every=100, eval_seeds=(200, 201), checkpoint_every=100, keep_best=True)
     out = train_agent(highway_reward, tmp_path / "best", cfg, progress=False)
     best = json.loads((out / "agent.json").read_text())["best_eval"]
     history = json.loads((out / "eval_history.json").read_text())["history"]
     assert best["valued_return"] == max(h["valued_return"] for h in history)
     assert best["timesteps"] == next(h["timesteps"] for h in history if h["valued_return"] == best["valued_return"])
-    assert not (out / "best_model.zip").exists()
+    assert best["timesteps"] < history[-1]["timesteps"] and not (out / "best_model.zip").exists()
+
+    def params(path):
+        return np.concatenate([p.detach().ravel().numpy() for p in DQN.load(path, device="cpu").policy.parameters()])
+
+    kept = params(out / "model.zip")  # the best evaluation's policy, not the last one
+    np.testing.assert_array_equal(kept, params(out / "checkpoints" / f"model_{best['timesteps']}_steps.zip"))
+    assert not np.array_equal(kept, params(out / "checkpoints" / "model_400_steps.zip"))
     reward = load_reward(highway_reward)
     env = make_highway_env(TINY)
     eps = rollout_episodes(env, DQN.load(out / "model.zip", device="cpu"), [200, 201], features=HighwayFeatures())
     env.close()
-    assert np.mean([valued_return(reward, ep, horizon_of(TINY)) for ep in eps]) == pytest.approx(best["valued_return"])
+    assert np.mean([learned_return(reward, ep, horizon_of(TINY)) for ep in eps]) == pytest.approx(best["valued_return"])
     with pytest.raises(ValueError, match="keep_best"):
         train_agent(highway_reward, tmp_path / "x", TrainConfig(steps=10, env_config=TINY, eval_every=0, keep_best=True))
 
 
-def test_valued_return_values_a_crash_to_the_horizon():
+def test_learned_return_values_an_episodes_crash_to_the_horizon():
     import types
 
-    from irl_gym.highway.training import valued_return
+    from irl_gym.highway.crash import learned_return
 
     reward = LinearReward([1.0], ["one"])
-    ep = types.SimpleNamespace(features=np.ones((4, 1)), terminated=True)
     reward.crash_reward = -2.0
-    assert valued_return(reward, ep, 10) == 3.0 + 7 * -2.0  # 3 steps driven, the crash step and 6 more at -2
-    assert valued_return(reward, types.SimpleNamespace(features=np.ones((4, 1)), terminated=False), 10) == 4.0
+    crashed = types.SimpleNamespace(features=np.ones((4, 1)), actions=np.zeros(4), terminated=True)
+    assert learned_return(reward, crashed, 10) == 3.0 + 7 * -2.0  # 3 steps driven, the crash step and 6 more at -2
+    assert learned_return(reward, types.SimpleNamespace(features=np.ones((4, 1)), actions=np.zeros(4), terminated=False), 10) == 4.0

@@ -106,3 +106,19 @@ def crash_risk_of(crash_reward: float, step_rewards) -> float:
     if gap <= 0:
         return 1.0
     return float(s / (gap + s)) if s > 0 else 0.0
+
+
+def learned_return(reward, traj, horizon: int | None = None) -> float:
+    """The reward's return over the horizon: the steps driven, and for a crash (with the reward's ``crash_reward``,
+    crashes infeasible) the crash step and every step after it at ``crash_reward``, as
+    :class:`wrappers.LearnedReward` ``terminal="infeasible"`` values them; else the padded (absorbing) features.
+
+    ``traj``: a :class:`Trajectory` (features padded to the horizon) or an episode whose features stop where it
+    ended (:func:`irl_gym.highway.metrics.rollout_episodes`), then with ``horizon`` the steps a crash is valued to
+    (``None``: the features' length)."""
+    r = np.asarray(reward(traj.features), dtype=np.float64)
+    crash = getattr(reward, "crash_reward", None)
+    if traj.terminated and crash is not None:
+        T = len(traj.actions)
+        return float(r[: T - 1].sum() + ((len(r) if horizon is None else int(horizon)) - T + 1) * float(crash))
+    return float(r.sum())

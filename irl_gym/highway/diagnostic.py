@@ -35,6 +35,7 @@ from irl_gym.highway.bar import KEY_METRIC_TOLERANCE, KEY_METRICS
 from irl_gym.highway.comparison import STYLE_KEYS
 from irl_gym.highway.domain import HIGHWAY, policy_actions, proposal_library
 from irl_gym.highway.env import make_highway_env
+from irl_gym.highway.crash import learned_return
 from irl_gym.highway.experts import STYLES
 from irl_gym.highway.features import style_profiles
 from irl_gym.highway.metrics import rollout_episodes, style_metrics
@@ -65,22 +66,6 @@ def style_of(demos) -> str | None:
         if did == f"irl-gym/highway-{s}-v0":
             return s
     return None
-
-
-def learned_return(reward: RewardModel, traj, horizon: int | None = None) -> float:
-    """The reward's return over the horizon: the steps driven, and for a crash (with the reward's ``crash_reward``,
-    crashes infeasible) the crash step and every step after it at ``crash_reward``, as
-    :class:`wrappers.LearnedReward` ``terminal="infeasible"`` values them; else the padded (absorbing) features.
-
-    ``traj``: a :class:`Trajectory` (features padded to the horizon) or an episode whose features stop where it
-    ended (:func:`irl_gym.highway.metrics.rollout_episodes`), then with ``horizon`` the steps a crash is valued to
-    (``None``: the features' length)."""
-    r = np.asarray(reward(traj.features), dtype=np.float64)
-    crash = getattr(reward, "crash_reward", None)
-    if traj.terminated and crash is not None:
-        T = len(traj.actions)
-        return float(r[: T - 1].sum() + ((len(r) if horizon is None else int(horizon)) - T + 1) * float(crash))
-    return float(r.sum())
 
 
 def _replays(actions: list, starts: list, env_config, fmap: dict, H: int, cache_dir, workers: int) -> list[Trajectory]:

@@ -90,6 +90,13 @@ def _read_state(env) -> dict[str, Any]:
     }
 
 
+def _front_headway(st: dict[str, Any]) -> float:
+    """The ``front_headway`` feature of the state ``st``: min(gap to the car ahead / ego speed, 5 s) / 5 s, 1 with none."""
+    own = st["own"]
+    headway = own.front_gap / max(st["speed"], 1.0) if own.has_front else HEADWAY_CAP_S
+    return min(headway, HEADWAY_CAP_S) / HEADWAY_CAP_S
+
+
 class _HighwayMap:
     """Shared memory handling: previous lane index and forward speed."""
 
@@ -106,7 +113,10 @@ class _HighwayMap:
 
     def reset(self, env, obs: Any = None) -> None:
         """Sync the per-episode memory (previous lane and speed) to ``env``'s current state."""
-        st = _read_state(env)
+        self._sync(_read_state(env))
+
+    def _sync(self, st: dict[str, Any]) -> None:
+        """Set the per-episode memory from the state ``st`` (:func:`_read_state`); maps with more memory extend it."""
         self._prev_lane, self._prev_speed = st["lane"], st["speed"]
 
     def _step_memory(self, st: dict[str, Any]) -> tuple[float, float]:
@@ -174,7 +184,6 @@ class HighwayFeatures(_HighwayMap):
         st = _read_state(env)
         changed, dv = self._step_memory(st)
         own, left, right = st["own"], st["left"], st["right"]
-        headway = own.front_gap / max(st["speed"], 1.0) if own.has_front else HEADWAY_CAP_S
         nearest_gap = max(st["nearest"] - st["ego"].LENGTH, 0.0)
         return np.array(
             [
@@ -188,7 +197,7 @@ class HighwayFeatures(_HighwayMap):
                 0.0 if left is None else self._closeness(left.min_gap, left.has_front or left.has_rear),
                 0.0 if right is None else self._closeness(right.min_gap, right.has_front or right.has_rear),
                 self._closeness(nearest_gap, st["nearest"] < scene.MAX_RANGE_M),
-                min(headway, HEADWAY_CAP_S) / HEADWAY_CAP_S,
+                _front_headway(st),
                 min(max(dv, 0.0) / self.accel_scale, 1.0),
                 min(max(-dv, 0.0) / self.accel_scale, 1.0),
             ],
@@ -288,14 +297,9 @@ class HighwayStyleFeatures(HighwayFeatures):
         return super().config() | {"kind": self.kind, "speed_width": self.speed_width, "headway_width": self.headway_width} | (
             {"lane_change_gain": True} if self.lane_change_gain else {})
 
-    def reset(self, env, obs: Any = None) -> None:
-        """Sync the per-episode memory (previous lane, speed and front headway) to ``env``'s current state."""
-        super().reset(env, obs)
-        if self.lane_change_gain:
-            st = _read_state(env)
-            own = st["own"]
-            headway = own.front_gap / max(st["speed"], 1.0) if own.has_front else HEADWAY_CAP_S
-            self._prev_headway = min(headway, HEADWAY_CAP_S) / HEADWAY_CAP_S
+    def _sync(self, st: dict[str, Any]) -> None:
+        super()._sync(st)
+        self._prev_headway = _front_headway(st)
 
     def __call__(self, obs: Any, action: Any, next_obs: Any, env=None) -> np.ndarray:
         """Features of the transition that just happened in ``env`` (unwrapped, after the step): ``(24,) float64``

@@ -36,7 +36,7 @@ from irl_gym.atomic import write_json_atomic
 from irl_gym.episodes import run_episode
 from irl_gym.features import make_feature_map
 from irl_gym.highway.agents import AGENT_FILE, horizon_of
-from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_of, resolve_reward_scale
+from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_of, learned_return, resolve_reward_scale
 from irl_gym.highway.env import make_highway_env, observation_config
 from irl_gym.highway.metrics import rollout_episodes, style_metrics
 from irl_gym.rewards import load_reward
@@ -462,7 +462,7 @@ class StyleEvalCallback(BaseCallback):
         if features is not None:
             row["learned_return"] = float(np.mean([self.reward(ep.features).sum() for ep in eps]))
             self.logger.record("eval/learned_return", row["learned_return"])
-            row["valued_return"] = float(np.mean([valued_return(self.reward, ep, self.horizon) for ep in eps]))
+            row["valued_return"] = float(np.mean([learned_return(self.reward, ep, self.horizon) for ep in eps]))
             self.logger.record("eval/valued_return", row["valued_return"])
             if self.best_path is not None and (self.best is None or row["valued_return"] > self.best["valued_return"]):
                 self.best = {"timesteps": row["timesteps"], "valued_return": row["valued_return"]}
@@ -470,14 +470,3 @@ class StyleEvalCallback(BaseCallback):
         self.history.append(row)
         return row
 
-
-def valued_return(reward, ep, horizon: int | None = None) -> float:
-    """An episode's learned return as the agent is trained on it: the steps driven, and after a crash (``ep.terminated``,
-    the reward with a ``crash_reward``) the crash step and every step after it to ``horizon`` at ``crash_reward``
-    (:class:`wrappers.LearnedReward` ``terminal="infeasible"``)."""
-    r = np.asarray(reward(ep.features), dtype=np.float64)
-    crash = getattr(reward, "crash_reward", None)
-    if ep.terminated and crash is not None:
-        T = len(r)
-        return float(r[: T - 1].sum() + ((T if horizon is None else int(horizon)) - T + 1) * float(crash))
-    return float(r.sum())
