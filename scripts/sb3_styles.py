@@ -124,7 +124,10 @@ def _job(job: dict) -> dict:
                  else {"eval_every": max(job["steps"] // 4, 1)})
         tc = TrainConfig(algo="dqn", steps=job["steps"], n_envs=1, seed=job["rl_seed"], **evals,
                          checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
-                         reward_scale="huber", hyperparameters=job.get("hyperparameters"))
+                         reward_scale="huber", hyperparameters=job.get("hyperparameters"),
+                         **({"teacher_episodes": job["teacher_episodes"], "teacher_beam": job["teacher_beam"],
+                             "teacher_reserve": job["teacher_reserve"], "cache_dir": job.get("cache_dir")}
+                            if job.get("teacher_episodes") else {}))
         train_agent(job["reward"], agent, tc, progress=False)
         t_train = time.perf_counter() - t0
         write_json_atomic(done, {"job": _comparable(job), "train_s": t_train})
@@ -146,7 +149,8 @@ def _job(job: dict) -> dict:
 def _comparable(job: dict) -> dict:
     """What an agent was trained with (a finished agent is reused only for the same)."""
     return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | (
-        {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+        {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | (
+        {k: job[k] for k in ("teacher_episodes", "teacher_beam", "teacher_reserve")} if job.get("teacher_episodes") else {}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -173,6 +177,10 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-every", type=int, default=5000, help="with --keep-best: steps between evaluations")
     ap.add_argument("--eval-seeds", nargs=2, type=int, default=[200, 210], metavar=("FIRST", "STOP"),
                     help="with --keep-best: the evaluations' reset seeds (apart from the held-out ones)")
+    ap.add_argument("--teacher-episodes", type=int, default=0,
+                    help="prefill each DQN's replay buffer with this many planner drives under its reward (TrainConfig.teacher_episodes)")
+    ap.add_argument("--teacher-beam", type=int, default=4, help="with --teacher-episodes: the teacher planner's beam")
+    ap.add_argument("--teacher-reserve", type=int, default=2, help="with --teacher-episodes: the teacher planner's safe reserve")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnostic, with the agent among its sources")
@@ -182,6 +190,8 @@ def main(argv=None) -> int:
     ap.add_argument("--cache-dir", default="runs/cache")
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/sb3-styles"))
     args = ap.parse_args(argv)
+    if args.teacher_episodes < 0 or args.teacher_beam < 1 or args.teacher_reserve < 0:
+        ap.error("--teacher-episodes and --teacher-reserve must be ≥ 0, --teacher-beam ≥ 1")
     if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
         ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
     if args.cells is not None and not args.cells.is_file():
@@ -234,7 +244,9 @@ def main(argv=None) -> int:
         jobs_of[base] = {"reward": str(rpath), "agent": str(args.out / "agents" / name), "steps": args.steps, "rl_seed": rl_seed,
                          "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds, "hyperparameters": hyper,
                          "style": item["style"]} | ({"keep_best": True, "eval_every": args.eval_every, "eval_seeds": list(range(*args.eval_seeds))}
-                                                     if args.keep_best else {})
+                                                     if args.keep_best else {}) | (
+            {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
+             "cache_dir": args.cache_dir} if args.teacher_episodes else {})
         jobs.append(jobs_of[base])
         keys.append((key, base))
 
@@ -248,7 +260,9 @@ def main(argv=None) -> int:
         err = key_metric_error(style, m, experts[style])
         within = near == style and all(e <= KEY_METRIC_TOLERANCE for e in err.values())
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
-                "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk, "nearest": near,
+                "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk,
+                **({"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve}
+                   if args.teacher_episodes else {}), "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
                 "meets_bar": bool(within and res["metrics"]["collision_rate"] <= args.max_collisions),
@@ -266,7 +280,9 @@ def main(argv=None) -> int:
         cells[key] = cell
 
     print(f"\n## SB3 DQN ({args.steps} steps, SB3 seeds {', '.join(map(str, rl_seeds))}, crash risk {args.crash_risk}"
-          + (f", {json.dumps(hyper)}" if hyper else "") + ") on the learned rewards, "
+          + (f", {json.dumps(hyper)}" if hyper else "")
+          + (f", a teacher of {args.teacher_episodes} planner drives (beam {args.teacher_beam}, reserve {args.teacher_reserve})"
+             if args.teacher_episodes else "") + ") on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")
     print("| style | algo | demo seed | SB3 seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "
           "| bar | learned return / step: agent, expert | planner on the same reward | train min |")

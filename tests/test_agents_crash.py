@@ -6,7 +6,7 @@ import pytest
 
 from irl_gym.highway.agents import read_agent
 from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_of, huber_reward_scale
-from irl_gym.highway.training import TrainConfig, demo_transitions, prefill_replay_buffer, train_agent
+from irl_gym.highway.training import TrainConfig, demo_transitions, plan_transitions, prefill_replay_buffer, train_agent
 from irl_gym.highway.features import HighwayFeatures
 from irl_gym.rewards import LinearReward
 
@@ -127,6 +127,53 @@ def test_train_with_demos_and_crash_risk(tmp_path, tiny_demos):
         train_agent(path, tmp_path / "b", TrainConfig(steps=10, env_config=TINY, crash_risk=0.1), progress=False)
     with pytest.raises(ValueError, match="dqn"):
         train_agent(path, tmp_path / "c", TrainConfig(algo="ppo", steps=10, env_config=TINY, demos=tiny_demos), progress=False)
+
+
+def test_plan_transitions_are_the_planners_drives():
+    """The teacher's rows are the planner's plans, replayed: its actions, the learned reward of the planned
+    trajectory's features step by step, and one episode after another (each step's next observation the next
+    step's observation, a time-limit end at the horizon)."""
+    from irl_gym.highway.env import make_highway_env
+    from irl_gym.highway.metrics import rollout_episodes
+    from irl_gym.highway.planner_eval import OpenLoop, plan_actions
+
+    r = _reward()
+    seeds = [3, 4]
+    tr = plan_transitions(r, TINY, seeds, gamma=0.8, horizon=6, terminal="infeasible", beam=2, reserve=1)
+    plans = plan_actions(r, seeds, env_config=TINY, horizon=6, beam=2, reserve=1, crash="infeasible")
+    np.testing.assert_array_equal(tr["actions"], np.concatenate(plans))
+    env = make_highway_env(TINY)
+    eps = [rollout_episodes(env, OpenLoop(a), [s], max_steps=6, features=HighwayFeatures())[0] for s, a in zip(seeds, plans)]
+    env.close()
+    assert not any(ep.terminated for ep in eps)
+    np.testing.assert_allclose(tr["rewards"], np.concatenate([r(ep.features) for ep in eps]), rtol=1e-9)
+    assert tr["obs"].shape == (12, 5, 5)
+    np.testing.assert_allclose(tr["next_obs"][:5], tr["obs"][1:6], atol=1e-6)
+    assert not np.allclose(tr["next_obs"][5], tr["obs"][6])  # a new episode starts at row 6
+    np.testing.assert_array_equal(np.flatnonzero(tr["dones"]), [5, 11])
+    np.testing.assert_array_equal(tr["timeouts"], tr["dones"])
+    # the plans are what the reward pays for: every planned drive beats driving on at the set speed (IDLE)
+    env = make_highway_env(TINY)
+    idle = [rollout_episodes(env, OpenLoop([1] * 6), [s], max_steps=6, features=HighwayFeatures())[0] for s in seeds]
+    env.close()
+    for ep, base in zip(eps, idle):
+        assert r(ep.features).sum() > r(base.features).sum()
+
+
+def test_train_with_a_teacher(tmp_path):
+    r = _reward()
+    path = r.save(tmp_path / "r.npz")
+    cfg = dict(steps=20, env_config=TINY, eval_every=0, checkpoint_every=0, net_arch=(8,), teacher_episodes=2,
+               teacher_beam=2, teacher_reserve=1, cache_dir=str(tmp_path / "cache"))
+    meta = read_agent(train_agent(path, tmp_path / "a", TrainConfig(**cfg), progress=False))
+    assert meta["teacher"] == {"episodes": 2, "first_seed": 10_000, "beam": 2, "reserve": 1, "transitions": 12, "crashed": 0}
+    assert any((tmp_path / "cache").rglob("*"))  # the plans went to the cache
+    with pytest.raises(ValueError, match=r"12 prefilled transitions do not fit the replay buffer \(buffer_size 10\)"):
+        train_agent(path, tmp_path / "b", TrainConfig(**cfg, hyperparameters={"buffer_size": 10}), progress=False)
+    with pytest.raises(ValueError, match="only algo='dqn'"):
+        train_agent(path, tmp_path / "c", TrainConfig(**cfg | {"algo": "ppo"}), progress=False)
+    with pytest.raises(ValueError, match="teacher_beam ≥ 1"):
+        train_agent(path, tmp_path / "d", TrainConfig(**cfg | {"teacher_beam": 0}), progress=False)
 
 
 def _expected_huber_minimiser(targets, probs):
@@ -259,3 +306,21 @@ def test_cli_train_hyperparameters(tmp_path):
     assert read_agent(tmp_path / "a")["hyperparameters"]["gamma"] == 0.9
     res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b"), "--hyperparameters", "[0.9]"])
     assert res.exit_code != 0
+
+
+def test_cli_train_teacher(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from irl_gym.cli import app
+
+    path = _reward().save(tmp_path / "r.npz")
+    args = ["train", str(path), "--steps", "20", "--env-config", json.dumps(TINY), "--eval-every", "0", "--teacher-episodes", "1",
+            "--teacher-beam", "2", "--teacher-reserve", "1", "--teacher-seed", "7"]
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "a")])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "a")["teacher"] == {"episodes": 1, "first_seed": 7, "beam": 2, "reserve": 1, "transitions": 6,
+                                                          "crashed": 0}
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b"), "--algo", "ppo"])
+    assert res.exit_code == 2 and "--teacher-episodes" in res.output and not (tmp_path / "b").exists()

@@ -50,6 +50,11 @@ def train(
     hyperparameters: Optional[str] = typer.Option(None, help='SB3 keyword arguments over the defaults (highway: highway-env\'s reference), JSON object or file, e.g. \'{"gamma": 0.95}\'.'),
     overlap: bool = typer.Option(False, "--overlap", help="highway DQN with --n-envs ≥ 2: run each gradient step while the envs step (more steps/s; each gradient step samples the buffer one transition earlier than SB3's own loop)."),
     keep_best: bool = typer.Option(False, "--keep-best", help="highway: keep the policy of the --eval-every evaluation with the highest learned return (a crash valued as in training) instead of the last one; agent.json records which."),
+    teacher_episodes: int = typer.Option(0, min=0, help="highway DQN: prefill the replay buffer with this many drives of the beam-search planner under the learned reward (reset seeds from --teacher-seed), relabelled as the agent's own transitions (a buffer_size in --hyperparameters above the steps keeps them throughout). 0: none."),
+    teacher_seed: int = typer.Option(10_000, help="With --teacher-episodes: the first reset seed of the planner's drives."),
+    teacher_beam: int = typer.Option(4, min=1, help="With --teacher-episodes: the planner's beam width."),
+    teacher_reserve: int = typer.Option(2, min=0, help="With --teacher-episodes: the planner's safe nodes kept beside the beam."),
+    cache_dir: Optional[str] = typer.Option(None, help="With --teacher-episodes: read and write the planner's plans in this cache (e.g. runs/cache)."),
 ):
     """Train an unmodified SB3 agent on a learned reward: in the env the reward was learned in (any Gymnasium env,
     or highway-env), or in --env."""
@@ -68,6 +73,8 @@ def train(
         raise typer.BadParameter(f"highway-env agents are dqn or ppo, got {algo.value}", param_hint="--algo")
     if overlap and (algo.value != "dqn" or n_envs < 2):
         raise typer.BadParameter("--overlap overlaps DQN's gradient steps with --n-envs ≥ 2 envs", param_hint="--overlap")
+    if teacher_episodes and algo.value != "dqn":
+        raise typer.BadParameter("the teacher's plans prefill an off-policy replay buffer: use --algo dqn", param_hint="--teacher-episodes")
     if keep_best and eval_every < 1:
         raise typer.BadParameter("--keep-best picks among the --eval-every evaluations: give --eval-every ≥ 1", param_hint="--keep-best")
     cfg = parse_json_option(env_config, "--env-config")
@@ -78,7 +85,10 @@ def train(
     path = train_agent(reward_file, out, TrainConfig(algo=algo.value, steps=steps, n_envs=n_envs, env_config=cfg, seed=seed,
                                                      terminal=terminal, eval_every=eval_every, demos=demos,
                                                      crash_risk=crash_risk, reward_scale=reward_scale_option(reward_scale),
-                                                     hyperparameters=hyper, overlap=overlap, keep_best=keep_best),
+                                                     hyperparameters=hyper, overlap=overlap, keep_best=keep_best,
+                                                     teacher_episodes=teacher_episodes, teacher_seed=teacher_seed,
+                                                     teacher_beam=teacher_beam, teacher_reserve=teacher_reserve,
+                                                     cache_dir=cache_dir),
                        progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 

@@ -39,6 +39,7 @@ from irl_gym.highway.agents import AGENT_FILE, horizon_of
 from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_of, learned_return, resolve_reward_scale
 from irl_gym.highway.env import make_highway_env, observation_config
 from irl_gym.highway.metrics import rollout_episodes, style_metrics
+from irl_gym.highway.planner_eval import OpenLoop, plan_actions
 from irl_gym.rewards import load_reward
 from wrappers import LearnedReward
 from wrappers.learned_reward import TERMINAL_MODES
@@ -131,6 +132,16 @@ class TrainConfig:
             (``best_eval``). A DQN's last policy is not its best: under a learned tailgating reward one agent
             followed the car ahead 77 % of the time on three evaluation seeds at 75·10³ steps, its last policy 44 %.
             It selects by the learned reward only (no expert, no env reward). ``False`` (default): the last policy.
+        teacher_episodes: DQN: prefill the replay buffer with this many drives of the beam-search planner under the
+            learned reward (:func:`plan_transitions`; crashes infeasible when the agent's are), from reset seeds
+            ``teacher_seed``, ``teacher_seed + 1``, ... (default 10 000 on, away from the evaluation and held-out
+            seeds), replayed in the training env and relabelled exactly as the agent's own transitions. The planner
+            shows the agent what the reward pays for; the SB3 agent is unmodified, and the buffer keeps the plans
+            until ``buffer_size`` newer transitions replace them (set ``hyperparameters={"buffer_size": steps +
+            ...}`` to keep them throughout). 0 (default): none.
+        teacher_beam / teacher_reserve: the planner's beam width and safe reserve (:mod:`irl_gym.highway.planner`).
+        teacher_workers: processes planning the teacher's drives.
+        cache_dir: the candidate/plan cache the teacher's plans are read from and written to (``None``: none).
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -156,6 +167,12 @@ class TrainConfig:
     hyperparameters: dict | None = None
     overlap: bool = False
     keep_best: bool = False
+    teacher_episodes: int = 0
+    teacher_seed: int = 10_000
+    teacher_beam: int = 4
+    teacher_reserve: int = 2
+    teacher_workers: int = 1
+    cache_dir: str | None = None
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -176,6 +193,9 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         raise ValueError(f"algo must be 'dqn' or 'ppo', got {cfg.algo!r}")
     if cfg.steps < 1 or cfg.n_envs < 1:
         raise ValueError(f"steps and n_envs must be ≥ 1, got {cfg.steps}, {cfg.n_envs}")
+    if cfg.teacher_episodes < 0 or cfg.teacher_beam < 1 or cfg.teacher_reserve < 0 or cfg.teacher_workers < 1:
+        raise ValueError(f"teacher_episodes ≥ 0, teacher_beam ≥ 1, teacher_reserve ≥ 0 and teacher_workers ≥ 1 required, got "
+                         f"{cfg.teacher_episodes}, {cfg.teacher_beam}, {cfg.teacher_reserve}, {cfg.teacher_workers}")
     reward = load_reward(reward_file)
     terminal = resolve_terminal(cfg.terminal, reward)
     out = pathlib.Path(out)
@@ -200,10 +220,24 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
             crash_info["crash_reward"] = float(reward.crash_reward)
         if cfg.demo_prefill:
             trans = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal=terminal)
+    teach = None
+    if cfg.teacher_episodes:
+        if cfg.algo != "dqn":
+            raise ValueError("the teacher's plans prefill an off-policy replay buffer: only algo='dqn' takes them")
+        teach = plan_transitions(reward, cfg.env_config, range(cfg.teacher_seed, cfg.teacher_seed + cfg.teacher_episodes),
+                                 gamma=hyper["gamma"], horizon=H, terminal=terminal, beam=cfg.teacher_beam,
+                                 reserve=cfg.teacher_reserve, workers=cfg.teacher_workers, cache_dir=cfg.cache_dir,
+                                 progress=progress)
+        prefill = len(teach["rewards"]) + (0 if trans is None else len(trans["rewards"]))
+        if prefill > hyper["buffer_size"]:
+            raise ValueError(f"teacher_episodes: {prefill} prefilled transitions do not fit the replay buffer "
+                             f"(buffer_size {hyper['buffer_size']}); pass fewer episodes or a larger buffer_size")
     scale = resolve_reward_scale(cfg.reward_scale, cfg.algo, reward, terminal, hyper["gamma"],
                                  None if trans is None else trans["rewards"])
     if trans is not None and scale != 1.0:
         trans = dict(trans, rewards=trans["rewards"] * scale)
+    if teach is not None and scale != 1.0:
+        teach = dict(teach, rewards=teach["rewards"] * scale)
     fns = [make_env_fn(cfg.env_config, reward.to_dict(), hyper["gamma"], H, terminal, cfg.seed + i, scale) for i in range(cfg.n_envs)]
     venv = SubprocVecEnv(fns) if cfg.n_envs > 1 else DummyVecEnv(fns)
     overlapped = None
@@ -220,9 +254,11 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
                 tensorboard_log=str(out / "tb"), device="cpu", **hyper)
     if overlapped is not None:
         overlapped.attach(model, cfg.steps)
-    n_demo = 0
+    n_demo = n_teach = 0
     if trans is not None:
         n_demo = prefill_replay_buffer(model, trans)
+    if teach is not None:
+        n_teach = prefill_replay_buffer(model, teach)
     if cfg.keep_best and not cfg.eval_every:
         raise ValueError("keep_best picks among the periodic evaluations: eval_every must be ≥ 1")
     style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward, horizon=H,
@@ -257,6 +293,9 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         "terminal": terminal, "hyperparameters": hyper,
         "net_arch": list(cfg.net_arch), **({"overlap": True} if cfg.overlap else {}),
         **({"best_eval": best} if cfg.keep_best else {}),
+        **({"teacher": {"episodes": cfg.teacher_episodes, "first_seed": cfg.teacher_seed, "beam": cfg.teacher_beam,
+                        "reserve": cfg.teacher_reserve, "transitions": n_teach,
+                        "crashed": int(np.sum(teach["dones"] & ~teach["timeouts"]))}} if teach is not None else {}),
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
@@ -391,6 +430,32 @@ def _add_transition(rows: dict[str, list], st) -> None:
     rows["rewards"].append(float(st.reward))
     rows["dones"].append(bool(st.terminated or st.truncated))
     rows["timeouts"].append(bool(st.truncated and not st.terminated))
+
+
+def plan_transitions(reward, env_config: dict | None, seeds, *, gamma: float, horizon: int, terminal: str, beam: int = 4,
+                     reserve: int = 2, workers: int = 1, cache_dir: str | None = None,
+                     progress: bool = False) -> dict[str, np.ndarray]:
+    """The beam-search planner's drives under ``reward`` from each reset seed, as the training env would have produced
+    them (the same rows as :func:`demo_transitions`): a teacher's transitions for a replay buffer.
+
+    The planner (:func:`irl_gym.highway.planner_eval.plan_actions`, cost = −reward, crashes infeasible when
+    ``terminal`` is ``"infeasible"``, else absorbing) plans ``horizon`` steps open loop from each seed; the env is
+    deterministic given seed and actions, so replaying a plan in ``LearnedReward(make_highway_env(env_config),
+    reward, terminal=terminal, gamma=gamma, horizon=horizon)`` drives exactly the planned trajectory, each step
+    relabelled with the agent's own reward, crash valuation and done / timeout flags.
+    """
+    seeds = [int(s) for s in seeds]
+    plans = plan_actions(reward, seeds, env_config=env_config, horizon=horizon, beam=beam, reserve=reserve,
+                         crash="infeasible" if terminal == "infeasible" else "absorbing", workers=workers,
+                         progress=progress, cache_dir=cache_dir)
+    env = LearnedReward(make_highway_env(env_config), reward, terminal=terminal, gamma=gamma, horizon=horizon)
+    rows: dict[str, list] = {k: [] for k in ("obs", "next_obs", "actions", "rewards", "dones", "timeouts")}
+    try:
+        for seed, acts in zip(seeds, plans):
+            run_episode(env, OpenLoop(acts), seed=seed, max_steps=len(acts), on_step=lambda st: _add_transition(rows, st))
+    finally:
+        env.close()
+    return {k: np.asarray(v) for k, v in rows.items()}
 
 
 def prefill_replay_buffer(model, transitions: dict[str, np.ndarray]) -> int:
