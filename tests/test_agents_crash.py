@@ -321,6 +321,6 @@ def test_cli_train_teacher(tmp_path):
     res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "a")])
     assert res.exit_code == 0, res.output
     assert read_agent(tmp_path / "a")["teacher"] == {"episodes": 1, "first_seed": 7, "beam": 2, "reserve": 1, "transitions": 6,
-                                                          "crashed": 0}
+                                                     "crashed": 0}
     res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b"), "--algo", "ppo"])
     assert res.exit_code == 2 and "--teacher-episodes" in res.output and not (tmp_path / "b").exists()

@@ -265,3 +265,22 @@ def test_refine_rounds_plan_with_the_wider_beam_after_the_narrow_rounds(tiny_dem
     assert len(new) == len(tiny_demos)  # only the refinement round's plans were planned anew
     with pytest.raises(ValueError, match="refine"):
         LearnConfig(refine_rounds=-1)
+
+
+def test_average_rounds_returns_the_mean_of_the_last_fits(tiny_demos, tmp_path):
+    """With ``average_rounds=k`` the reward is the mean of the last k fits: the fits of ``rounds`` = 0, 1, 2 are the final
+    fits of runs that stop there (the same jobs, the same seeds)."""
+    base = LearnConfig(candidates=4, rounds=2, beam=2, crash="infeasible", features={"kind": "highway_style"},
+                       cache_dir=str(tmp_path / "cache"))
+    finals = [np.asarray(learn(tiny_demos, dataclasses.replace(base, rounds=r))[1].cost_weights) for r in (0, 1, 2)]
+    assert not np.allclose(finals[1], finals[2])  # the rounds moved the reward: the mean is not the last fit
+    reward, avg = learn(tiny_demos, dataclasses.replace(base, average_rounds=2))
+    np.testing.assert_allclose(avg.cost_weights, (finals[1] + finals[2]) / 2, rtol=1e-12)
+    np.testing.assert_allclose(reward.cost_weights, avg.cost_weights, rtol=1e-12)
+    assert avg.curves[-1]["averaged_fits"] == 2
+    _, all_fits = learn(tiny_demos, dataclasses.replace(base, average_rounds=9))  # more than there are: all of them
+    np.testing.assert_allclose(all_fits.cost_weights, np.mean(finals, axis=0), rtol=1e-12)
+    with pytest.raises(ValueError, match="average_rounds"):
+        LearnConfig(average_rounds=-1)
+    with pytest.raises(ValueError, match="average_rounds"):
+        LearnConfig(average_rounds=2, reward="neural")

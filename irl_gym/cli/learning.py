@@ -55,6 +55,7 @@ def learn(
     refine_beam: int = typer.Option(16, min=1, help="highway: beam width of the refinement rounds' planner."),
     refine_reserve: int = typer.Option(4, min=0, help="highway: safe reserve nodes of the refinement rounds' planner."),
     feature_tolerance: Optional[float] = typer.Option(None, help="maxent/mmp: (> 0) stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
+    average_rounds: int = typer.Option(0, min=0, help="maxent/mmp, linear: the reward is the mean of the last this many fits' weights (the final one included) instead of the final fit (0 or 1: the final fit)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
@@ -126,7 +127,7 @@ def learn(
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
                           policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights,
                           feature_tolerance=feature_tolerance, refine_rounds=refine_rounds, refine_beam=refine_beam,
-                          refine_reserve=refine_reserve, policy_algo=policy_algo,
+                          refine_reserve=refine_reserve, average_rounds=average_rounds, policy_algo=policy_algo,
                           policy_hyperparameters=parse_json_option(hyperparameters, "--hyperparameters"), policy_n_envs=n_envs or 1)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None

@@ -115,6 +115,10 @@ class LearnConfig:
             beam's find what a strong planner, e.g. the evaluation's, would make of the reward). The first
             ``rounds`` rounds are the same jobs as without refinement, so the plan cache serves them.
             Highway (a domain with a planner) only.
+        average_rounds: return the mean of the last this many fits' cost weights (the final fit's included) instead
+            of the final fit's. Constraint generation can swing between rewards that each rule out the last round's
+            plans and prefer another way of missing the demos; the mean of the swing is a reward between them. 0 or 1
+            (default): the final fit. Linear rewards only.
     """
 
     algo: str = "maxent"
@@ -149,6 +153,7 @@ class LearnConfig:
     refine_rounds: int = 0
     refine_beam: int = 16
     refine_reserve: int = 4
+    average_rounds: int = 0
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -180,6 +185,10 @@ class LearnConfig:
         if self.refine_rounds < 0 or self.refine_beam < 1 or self.refine_reserve < 0:
             raise ValueError(f"refine_rounds ≥ 0, refine_beam ≥ 1 and refine_reserve ≥ 0 required, got "
                              f"{self.refine_rounds}, {self.refine_beam}, {self.refine_reserve}")
+        if self.average_rounds < 0:
+            raise ValueError(f"average_rounds must be ≥ 0, got {self.average_rounds}")
+        if self.average_rounds > 1 and self.reward == "neural":
+            raise ValueError("average_rounds averages linear cost weights: not for reward='neural'")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -421,6 +430,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     t1 = time.perf_counter()
     timings["plans_s"] = 0.0
     total_rounds = cfg.rounds + (cfg.refine_rounds if getattr(dom, "has_planner", True) else 0)
+    fits = []
     for rnd in range(total_rounds + 1):
         cands = [_dedupe([c for c in cs if not np.array_equal(c.actions, r.actions)]) for cs, r in zip(cands, replays)]
         # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
@@ -428,6 +438,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
                    for cs, r in zip(cands, replays)]
         fit = _fit(cfg, replays, support, names, w, neural, H)
         w = fit.cost_weights
+        fits.append(np.asarray(w, dtype=np.float64))
         report.curves.append({"round": rnd, "objective": fit.objective, "gap": fit.gap, "converged": fit.converged,
                               "iterations": fit.iterations, "candidates": int(np.mean([len(c) for c in support]))})
         if rnd == total_rounds:
@@ -460,6 +471,10 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             report.curves[-1]["stopped"] = "feature tolerance"
             break
     timings["fit_s"] = time.perf_counter() - t1 - timings["plans_s"]
+    if cfg.average_rounds > 1 and neural is None:
+        k = min(cfg.average_rounds, len(fits))
+        w = np.mean(fits[-k:], axis=0)
+        report.curves[-1]["averaged_fits"] = k
     report.cost_weights = [] if w is None else [float(x) for x in w]
     report.candidates_per_demo = [len(c) for c in cands]
     report.timings_s = timings
