@@ -256,7 +256,8 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     assert res.exit_code == 2 and "--features" in res.output and "speed_widht" in res.output and not out.exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--rounds", "1", "--all-plan-demos",
                                    "--planner-beam", "4", "--planner-reserve", "1", "--no-diagnose", "--refine-rounds", "1",
-                                   "--refine-beam", "3", "--refine-reserve", "1", "--features", '{"speed_width": 2.5}'])
+                                   "--refine-beam", "3", "--refine-reserve", "1", "--features", '{"speed_width": 2.5}',
+                                   "--average-rounds", "2"])
     assert res.exit_code == 0, res.output
     results = json.loads((out / "results.json").read_text())
     cfg = results["config"]
@@ -267,6 +268,7 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     curves = rep["curves"]
     assert len(curves) == 3 and "plan_feature_gap" in curves[1]  # one round and one refinement round, every demo planned
     assert rep["run_learn_config"]["refine_rounds"] == 1
+    assert rep["run_learn_config"]["average_rounds"] == cfg["learn"]["average_rounds"] == 2 and curves[-1]["averaged_fits"] == 2
     assert cfg["learn"]["features"]["speed_width"] == 2.5 and rep["run_learn_config"]["features"]["speed_width"] == 2.5
     from irl_gym.rewards import load_reward
 

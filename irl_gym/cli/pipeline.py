@@ -65,6 +65,7 @@ def run(
     refine_beam: Optional[int] = typer.Option(None, min=1, help="Beam width of the refinement rounds' planner (default 16)."),
     refine_reserve: Optional[int] = typer.Option(None, min=0, help="Safe reserve nodes of the refinement rounds' planner (default 4)."),
     feature_tolerance: Optional[float] = typer.Option(None, help="(> 0) stop constraint generation once a round's plans match the demos' feature expectations per step within this (see irl-gym learn). Default: always --rounds rounds."),
+    average_rounds: Optional[int] = typer.Option(None, min=0, help="Each learned reward is the mean of its last this many fits' weights (see irl-gym learn). Default 0: the final fit."),
     planner_beam: Optional[int] = typer.Option(None, min=1, help="Beam width of the planner agents and the diagnostic's planner (default 3)."),
     planner_reserve: Optional[int] = typer.Option(None, min=0, help="Safe nodes the evaluation planner keeps beside its beam (default 2)."),
     diagnose: bool = typer.Option(True, "--diagnose/--no-diagnose", help="With the planner: the report's diagnostic of each learned reward (the expert, the demos, the planner and the SB3 agents side by side: learned return, feature expectations, style metrics, held-out likelihood)."),
@@ -90,7 +91,8 @@ def run(
         raise typer.BadParameter(f"must be > 0, got {feature_tolerance}", param_hint="--feature-tolerance")
     for name, value in (("rounds", rounds), ("plan_demos", plan_demos), ("planner_beam", planner_beam),
                         ("planner_reserve", planner_reserve), ("refine_rounds", refine_rounds), ("refine_beam", refine_beam),
-                        ("refine_reserve", refine_reserve), ("feature_tolerance", feature_tolerance)):
+                        ("refine_reserve", refine_reserve), ("feature_tolerance", feature_tolerance),
+                        ("average_rounds", average_rounds)):
         if value is not None:
             kw[name] = value
     if all_plan_demos:
