@@ -56,6 +56,8 @@ def run(
     reward_scale: Optional[str] = typer.Option(None, help="The SB3 agents' reward factor: huber, a positive number, or 1 (see irl-gym train --help). Default: huber for DQN (its Huber loss), 1 for PPO."),
     rl_hyperparameters: Optional[str] = typer.Option(None, help="Override the SB3 keyword arguments (JSON object or file), e.g. '{\"gamma\": 0.95}'."),
     rl_demos: Optional[bool] = typer.Option(None, "--rl-demos/--no-rl-demos", help="Prefill each DQN's replay buffer with its style's demos."),
+    rl_keep_best: bool = typer.Option(False, "--rl-keep-best", help="Each SB3 agent keeps the policy of its periodic evaluations with the highest learned return (see irl-gym train --keep-best)."),
+    rl_teacher_episodes: Optional[int] = typer.Option(None, min=0, help="DQN: prefill each agent's replay buffer with this many drives of the planner under its reward (see irl-gym train --teacher-episodes; a buffer_size in --rl-hyperparameters above the steps keeps them throughout). Default 0."),
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: 0.25 for the default sizes; the reward's crash_reward (q = 1/2) with --quick and --full."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
     rounds: Optional[int] = typer.Option(None, min=0, help="Override the constraint-generation rounds of each learned reward (default 3)."),
@@ -105,6 +107,12 @@ def run(
         if (rl_algo is not None and rl_algo.value != "dqn") or (n_envs is not None and n_envs < 2) or (quick and n_envs is None):
             raise typer.BadParameter("--rl-overlap overlaps DQN's gradient steps with 2 or more envs per agent (--n-envs)", param_hint="--rl-overlap")
         kw["rl_overlap"] = True
+    if rl_keep_best:
+        kw["rl_keep_best"] = True
+    if rl_teacher_episodes is not None:
+        if rl_teacher_episodes and rl_algo is not None and rl_algo.value != "dqn":
+            raise typer.BadParameter("the teacher's plans prefill an off-policy replay buffer: use --rl-algo dqn", param_hint="--rl-teacher-episodes")
+        kw["rl_teacher_episodes"] = rl_teacher_episodes
     if reward_scale is not None:
         kw["rl_reward_scale"] = reward_scale_option(reward_scale)
     if rl_hyperparameters is not None:

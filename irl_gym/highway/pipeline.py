@@ -202,7 +202,7 @@ def train_config(cfg: RunConfig, rl_seed: int, d) -> Any:
     return dataclasses.replace(
         tc, env_config=cfg.env_config, seed=rl_seed, eval_every=tc.eval_every or max(tc.steps // 4, 1),
         reward_scale=rl_reward_scale(cfg), demos=d if cfg.rl_demos or tc.crash_risk is not None else None,
-        demo_prefill=cfg.rl_demos)
+        demo_prefill=cfg.rl_demos, cache_dir=tc.cache_dir or (str(default_cache_dir()) if tc.teacher_episodes else None))
 
 
 def eval_configs(cfg: RunConfig) -> dict[str, tuple[dict, int]]:
