@@ -64,6 +64,8 @@ def train(
     if target is not None and not is_highway_env(target["id"]):
         if terminal not in ("auto", "absorbing", "plain"):
             raise typer.BadParameter("other envs than highway-env value a terminal step as absorbing or plain", param_hint="--terminal")
+        if teacher_episodes:
+            raise typer.BadParameter("the teacher is highway-env's planner: other envs have none", param_hint="--teacher-episodes")
         cfg = SB3Config(algo=algo.value, steps=steps, seed=seed, n_envs=n_envs, hyperparameters=hyper,
                         terminal="absorbing" if terminal == "auto" else terminal)
         path = train_agent_dir(reward_file, out, target, cfg, progress=True)

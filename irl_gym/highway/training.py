@@ -224,14 +224,14 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     if cfg.teacher_episodes:
         if cfg.algo != "dqn":
             raise ValueError("the teacher's plans prefill an off-policy replay buffer: only algo='dqn' takes them")
+        prefill = cfg.teacher_episodes * H + (0 if trans is None else len(trans["rewards"]))  # before the planning
+        if prefill > hyper["buffer_size"]:
+            raise ValueError(f"teacher_episodes: up to {prefill} prefilled transitions do not fit the replay buffer "
+                             f"(buffer_size {hyper['buffer_size']}); pass fewer episodes or a larger buffer_size")
         teach = plan_transitions(reward, cfg.env_config, range(cfg.teacher_seed, cfg.teacher_seed + cfg.teacher_episodes),
                                  gamma=hyper["gamma"], horizon=H, terminal=terminal, beam=cfg.teacher_beam,
                                  reserve=cfg.teacher_reserve, workers=cfg.teacher_workers, cache_dir=cfg.cache_dir,
                                  progress=progress)
-        prefill = len(teach["rewards"]) + (0 if trans is None else len(trans["rewards"]))
-        if prefill > hyper["buffer_size"]:
-            raise ValueError(f"teacher_episodes: {prefill} prefilled transitions do not fit the replay buffer "
-                             f"(buffer_size {hyper['buffer_size']}); pass fewer episodes or a larger buffer_size")
     scale = resolve_reward_scale(cfg.reward_scale, cfg.algo, reward, terminal, hyper["gamma"],
                                  None if trans is None else trans["rewards"])
     if trans is not None and scale != 1.0:
