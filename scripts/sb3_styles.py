@@ -126,7 +126,8 @@ def _job(job: dict) -> dict:
                          checkpoint_every=0, demos=job["demos"], crash_risk=job["crash_risk"], demo_prefill=False,
                          reward_scale="huber", hyperparameters=job.get("hyperparameters"),
                          **({"teacher_episodes": job["teacher_episodes"], "teacher_beam": job["teacher_beam"],
-                             "teacher_reserve": job["teacher_reserve"], "cache_dir": job.get("cache_dir")}
+                             "teacher_reserve": job["teacher_reserve"], "cache_dir": job.get("cache_dir"),
+                             "teacher_share": job.get("teacher_share", 0.0), "teacher_margin": job.get("teacher_margin", 0.0)}
                             if job.get("teacher_episodes") else {}))
         train_agent(job["reward"], agent, tc, progress=False)
         t_train = time.perf_counter() - t0
@@ -150,7 +151,8 @@ def _comparable(job: dict) -> dict:
     """What an agent was trained with (a finished agent is reused only for the same)."""
     return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | (
         {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | (
-        {k: job[k] for k in ("teacher_episodes", "teacher_beam", "teacher_reserve")} if job.get("teacher_episodes") else {}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+        {k: job[k] for k in ("teacher_episodes", "teacher_beam", "teacher_reserve")} if job.get("teacher_episodes") else {}) | (
+        {k: job[k] for k in ("teacher_share", "teacher_margin") if job.get(k)}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -181,6 +183,10 @@ def main(argv=None) -> int:
                     help="prefill each DQN's replay buffer with this many planner drives under its reward (TrainConfig.teacher_episodes)")
     ap.add_argument("--teacher-beam", type=int, default=4, help="with --teacher-episodes: the teacher planner's beam")
     ap.add_argument("--teacher-reserve", type=int, default=2, help="with --teacher-episodes: the teacher planner's safe reserve")
+    ap.add_argument("--teacher-share", type=float, default=0.0,
+                    help="with --teacher-episodes: the fraction of every batch drawn from the teacher's transitions, kept all run (TrainConfig.teacher_share)")
+    ap.add_argument("--teacher-margin", type=float, default=0.0,
+                    help="with --teacher-episodes: DQfD's large-margin loss on the teacher's transitions (TrainConfig.teacher_margin)")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnostic, with the agent among its sources")
@@ -192,6 +198,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.teacher_episodes < 0 or args.teacher_beam < 1 or args.teacher_reserve < 0:
         ap.error("--teacher-episodes and --teacher-reserve must be ≥ 0, --teacher-beam ≥ 1")
+    if not 0 <= args.teacher_share < 1 or args.teacher_margin < 0 or ((args.teacher_share or args.teacher_margin) and not args.teacher_episodes):
+        ap.error("--teacher-share in [0, 1) and --teacher-margin ≥ 0 need --teacher-episodes")
     if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
         ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
     if args.cells is not None and not args.cells.is_file():
@@ -246,7 +254,8 @@ def main(argv=None) -> int:
                          "style": item["style"]} | ({"keep_best": True, "eval_every": args.eval_every, "eval_seeds": list(range(*args.eval_seeds))}
                                                      if args.keep_best else {}) | (
             {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
-             "cache_dir": args.cache_dir} if args.teacher_episodes else {})
+             "cache_dir": args.cache_dir, "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin}
+            if args.teacher_episodes else {})
         jobs.append(jobs_of[base])
         keys.append((key, base))
 
@@ -261,7 +270,8 @@ def main(argv=None) -> int:
         within = near == style and all(e <= KEY_METRIC_TOLERANCE for e in err.values())
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
                 "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk,
-                **({"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve}
+                **({"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
+                    "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin}
                    if args.teacher_episodes else {}), "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
@@ -281,7 +291,9 @@ def main(argv=None) -> int:
 
     print(f"\n## SB3 DQN ({args.steps} steps, SB3 seeds {', '.join(map(str, rl_seeds))}, crash risk {args.crash_risk}"
           + (f", {json.dumps(hyper)}" if hyper else "")
-          + (f", a teacher of {args.teacher_episodes} planner drives (beam {args.teacher_beam}, reserve {args.teacher_reserve})"
+          + (f", a teacher of {args.teacher_episodes} planner drives (beam {args.teacher_beam}, reserve {args.teacher_reserve}"
+             + (f", {args.teacher_share:g} of each batch" if args.teacher_share else "")
+             + (f", margin {args.teacher_margin:g}" if args.teacher_margin else "") + ")"
              if args.teacher_episodes else "") + ") on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")
     print("| style | algo | demo seed | SB3 seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "

@@ -176,6 +176,30 @@ def test_train_with_a_teacher(tmp_path):
         train_agent(path, tmp_path / "d", TrainConfig(**cfg | {"teacher_beam": 0}), progress=False)
 
 
+def test_train_with_a_kept_teacher_and_its_margin(tmp_path):
+    """teacher_share / teacher_margin reach the agent: its buffer keeps the teacher's rows, its margin is in the units
+    of the rewards it is trained on (the reward scale applied). The imitation itself: tests/test_replay.py."""
+    from stable_baselines3 import DQN
+
+    path = _reward().save(tmp_path / "r.npz")
+    cfg = dict(steps=40, env_config=TINY, eval_every=0, checkpoint_every=0, net_arch=(8,), teacher_episodes=2,
+               teacher_beam=2, teacher_reserve=1, cache_dir=str(tmp_path / "cache"), teacher_share=0.5, teacher_margin=0.3,
+               hyperparameters={"learning_starts": 0}, reward_scale=2.0)
+    meta = read_agent(train_agent(path, tmp_path / "a", TrainConfig(**cfg), progress=False))
+    assert meta["kept_prefill"] == {"rows": 12, "share": 0.5, "margin": 0.3}
+    model = DQN.load(tmp_path / "a" / "model.zip", device="cpu")
+    assert model.margin == pytest.approx(0.6) and model.replay_buffer_kwargs == {"share": 0.5}
+    assert "kept_prefill" not in read_agent(train_agent(path, tmp_path / "p", TrainConfig(**cfg | {"teacher_share": 0.0,
+                                                                                                  "teacher_margin": 0.0}),
+                                                        progress=False))
+    with pytest.raises(ValueError, match="need algo='dqn' and teacher_episodes or demos"):
+        train_agent(path, tmp_path / "b", TrainConfig(**cfg | {"teacher_episodes": 0}), progress=False)
+    with pytest.raises(ValueError, match="leave replay_buffer_class"):
+        train_agent(path, tmp_path / "c", TrainConfig(**cfg | {"hyperparameters": {"n_steps": 3}}), progress=False)
+    with pytest.raises(ValueError, match=r"teacher_share must be in \[0, 1\)"):
+        train_agent(path, tmp_path / "d", TrainConfig(**cfg | {"teacher_share": 1.0}), progress=False)
+
+
 def _expected_huber_minimiser(targets, probs):
     """argmin_Q E[huber(Q - target)] (delta 1), by a fine grid search."""
     import torch
@@ -324,3 +348,8 @@ def test_cli_train_teacher(tmp_path):
                                                      "crashed": 0}
     res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "b"), "--algo", "ppo"])
     assert res.exit_code == 2 and "--teacher-episodes" in res.output and not (tmp_path / "b").exists()
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "c"), "--teacher-share", "0.5", "--teacher-margin", "0.1"])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "c")["kept_prefill"] == {"rows": 6, "share": 0.5, "margin": 0.1}
+    res = CliRunner().invoke(app, args[:-8] + ["--out", str(tmp_path / "d"), "--teacher-share", "0.5"])
+    assert res.exit_code == 2 and "--teacher-share" in res.output and not (tmp_path / "d").exists()

@@ -96,7 +96,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     passes), the observation the policy sees, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
-    the demos, the crash risk and the rule that set the crash value from it, keep-best, the teacher's episodes, and
+    the demos, the crash risk and the rule that set the crash value from it, keep-best, the teacher's episodes, share and margin, and
     that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
 
@@ -106,9 +106,12 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     expected = {"algo": tc.algo, "steps": tc.steps, "n_envs": tc.n_envs, "seed": cfg.seed if seed is None else seed,
                 "env_config": _traffic(cfg.env_config), "observation": canonical_observation(observation_config(cfg.env_config)),
                 "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": tc.crash_risk, "overlap": tc.overlap,
-                "keep_best": tc.keep_best, "teacher_episodes": tc.teacher_episodes}
+                "keep_best": tc.keep_best, "teacher_episodes": tc.teacher_episodes,
+                "teacher_share": tc.teacher_share, "teacher_margin": tc.teacher_margin}
     recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")), overlap=rec.get("overlap", False),
                     keep_best="best_eval" in rec, teacher_episodes=(rec.get("teacher") or {}).get("episodes", 0),
+                    teacher_share=(rec.get("kept_prefill") or {}).get("share", 0.0),
+                    teacher_margin=(rec.get("kept_prefill") or {}).get("margin", 0.0),
                     observation=canonical_observation(agent_observation(rec)))
     if tc.crash_risk is not None:  # how the crash risk set the crash value
         expected["crash_rule"] = CRASH_RULE

@@ -135,7 +135,8 @@ FLAT: dict[str, tuple[str, str]] = {
     "rl_eval_every": ("train", "eval_every"), "rl_reward_scale": ("train", "reward_scale"),
     "rl_hyperparameters": ("train", "hyperparameters"), "rl_crash_risk": ("train", "crash_risk"),
     "rl_overlap": ("train", "overlap"), "rl_keep_best": ("train", "keep_best"),
-    "rl_teacher_episodes": ("train", "teacher_episodes"),
+    "rl_teacher_episodes": ("train", "teacher_episodes"), "rl_teacher_share": ("train", "teacher_share"),
+    "rl_teacher_margin": ("train", "teacher_margin"),
 }
 """Flat option names (as the command line and earlier configs spell them) -> (``"learn"``/``"train"``, field)."""
 

@@ -142,6 +142,13 @@ class TrainConfig:
         teacher_beam / teacher_reserve: the planner's beam width and safe reserve (:mod:`irl_gym.highway.planner`).
         teacher_workers: processes planning the teacher's drives.
         cache_dir: the candidate/plan cache the teacher's plans are read from and written to (``None``: none).
+        teacher_share: DQN with prefilled transitions (``demos`` with ``demo_prefill``, ``teacher_episodes``): keep them
+            in the replay buffer for the whole run (:class:`irl_gym.replay.KeptPrefixReplayBuffer`) and draw this
+            fraction of every batch from them, in [0, 1) (0.5: RLPD's symmetric sampling). 0 (default): the buffer as
+            SB3 has it (uniform, the prefill overwritten once the buffer wraps), unless ``teacher_margin`` is set.
+        teacher_margin: DQN with prefilled transitions: after each gradient step, one more on DQfD's large-margin loss
+            over a batch of them (:class:`irl_gym.replay.MarginDQN`): the prefilled action must beat every other by
+            this margin, in learned reward per step (scaled as the agent's rewards are). 0 (default): none.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -173,6 +180,8 @@ class TrainConfig:
     teacher_reserve: int = 2
     teacher_workers: int = 1
     cache_dir: str | None = None
+    teacher_share: float = 0.0
+    teacher_margin: float = 0.0
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -196,6 +205,16 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     if cfg.teacher_episodes < 0 or cfg.teacher_beam < 1 or cfg.teacher_reserve < 0 or cfg.teacher_workers < 1:
         raise ValueError(f"teacher_episodes ≥ 0, teacher_beam ≥ 1, teacher_reserve ≥ 0 and teacher_workers ≥ 1 required, got "
                          f"{cfg.teacher_episodes}, {cfg.teacher_beam}, {cfg.teacher_reserve}, {cfg.teacher_workers}")
+    if not (0 <= cfg.teacher_share < 1) or cfg.teacher_margin < 0:
+        raise ValueError(f"teacher_share must be in [0, 1) and teacher_margin ≥ 0, got {cfg.teacher_share}, {cfg.teacher_margin}")
+    keep = bool(cfg.teacher_share or cfg.teacher_margin)
+    if keep and (cfg.algo != "dqn" or not (cfg.teacher_episodes or (cfg.demos is not None and cfg.demo_prefill))):
+        raise ValueError("teacher_share / teacher_margin act on a DQN's prefilled transitions: they need algo='dqn' and "
+                         "teacher_episodes or demos (with demo_prefill)")
+    if keep and ({"replay_buffer_class", "replay_buffer_kwargs", "optimize_memory_usage"} & set(cfg.hyperparameters or {})
+                 or (cfg.hyperparameters or {}).get("n_steps", 1) != 1):
+        raise ValueError("teacher_share / teacher_margin bring their own replay buffer: leave replay_buffer_class, "
+                         "replay_buffer_kwargs, optimize_memory_usage and n_steps out of the hyperparameters")
     reward = load_reward(reward_file)
     terminal = resolve_terminal(cfg.terminal, reward)
     out = pathlib.Path(out)
@@ -249,9 +268,15 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     venv = VecMonitor(venv)
     venv.seed(cfg.seed)
     cls = DQN if cfg.algo == "dqn" else PPO
+    buffer_kw = {}
+    if keep:
+        from irl_gym.replay import KeptPrefixReplayBuffer, MarginDQN  # lazy: imports SB3
+
+        cls, buffer_kw = MarginDQN, {"replay_buffer_class": KeptPrefixReplayBuffer,
+                                     "replay_buffer_kwargs": {"share": float(cfg.teacher_share)}}
     hyper = rollout_per_env(cfg.algo, hyper, cfg.n_envs)
     model = cls("MlpPolicy", venv, policy_kwargs=dict(net_arch=list(cfg.net_arch)), seed=cfg.seed, verbose=0,
-                tensorboard_log=str(out / "tb"), device="cpu", **hyper)
+                tensorboard_log=str(out / "tb"), device="cpu", **hyper, **buffer_kw)
     if overlapped is not None:
         overlapped.attach(model, cfg.steps)
     n_demo = n_teach = 0
@@ -259,6 +284,11 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         n_demo = prefill_replay_buffer(model, trans)
     if teach is not None:
         n_teach = prefill_replay_buffer(model, teach)
+    kept = None
+    if keep:
+        kept = {"rows": model.replay_buffer.keep() * cfg.n_envs, "share": float(cfg.teacher_share),
+                "margin": float(cfg.teacher_margin)}
+        model.margin = float(cfg.teacher_margin) * scale
     if cfg.keep_best and not cfg.eval_every:
         raise ValueError("keep_best picks among the periodic evaluations: eval_every must be ≥ 1")
     style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward, horizon=H,
@@ -296,6 +326,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         **({"teacher": {"episodes": cfg.teacher_episodes, "first_seed": cfg.teacher_seed, "beam": cfg.teacher_beam,
                         "reserve": cfg.teacher_reserve, "transitions": n_teach,
                         "crashed": int(np.sum(teach["dones"] & ~teach["timeouts"]))}} if teach is not None else {}),
+        **({"kept_prefill": kept} if kept is not None else {}),
     } | ({"demos": str(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else "<in memory>", "demo_transitions": n_demo}
          if cfg.demos is not None else {}) | crash_info | ({"reward_scale": scale} if cfg.reward_scale is not None else {}))
     return out
