@@ -19,7 +19,7 @@ from the learning-from-demonstrations literature, for an otherwise unmodified SB
   makes it imitate there while TD learning values everything else. DQfD adds ``J_E`` to the TD loss in one step; here
   it is a second step with the same optimiser, which leaves SB3's ``DQN.train`` untouched.
 
-SB3 is imported with this module: import it where it is used.
+SB3 and torch are imported with this module (it subclasses SB3's classes); highway-env never is.
 """
 
 from __future__ import annotations

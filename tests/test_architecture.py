@@ -29,6 +29,9 @@ GENERIC = (
 )
 """Modules that must import with highway-env missing (and, but for ``wrappers.sb3``, without SB3)."""
 
+GENERIC_SB3 = ("irl_gym.replay",)
+"""Generic modules built on SB3's classes: they import SB3, never highway-env."""
+
 DOMAINS = ("irl_gym.highway",)
 LEARNERS = ("irl_gym.tabular", "irl_gym.trajectory", "irl_gym.cioc", "irl_gym.bc", "irl_gym.adversarial", "irl_gym.sqil",
             "irl_gym.preferences")
@@ -104,6 +107,14 @@ def test_generic_core_imports_without_highway_env_and_wrappers_without_sb3():
             "assert 'irl_gym.highway' not in sys.modules, 'the core imported the highway domain'\n"
             "import wrappers\ntry:\n    wrappers.LearnedRewardVecEnv\nexcept ImportError:\n    pass\n"
             "else:\n    raise AssertionError('LearnedRewardVecEnv imported without SB3')\nprint('ok')")
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_generic_sb3_modules_import_without_highway_env():
+    code = ("import sys; sys.modules['highway_env'] = None\n"
+            f"import importlib\nfor m in {GENERIC_SB3!r}: importlib.import_module(m)\n"
+            "assert 'irl_gym.highway' not in sys.modules, 'the core imported the highway domain'\nprint('ok')")
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
 

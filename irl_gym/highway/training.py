@@ -40,6 +40,7 @@ from irl_gym.highway.crash import CRASH_RULE, crash_reward_for_risk, crash_risk_
 from irl_gym.highway.env import make_highway_env, observation_config
 from irl_gym.highway.metrics import rollout_episodes, style_metrics
 from irl_gym.highway.planner_eval import OpenLoop, plan_actions
+from irl_gym.replay import KeptPrefixReplayBuffer, MarginDQN
 from irl_gym.rewards import load_reward
 from wrappers import LearnedReward
 from wrappers.learned_reward import TERMINAL_MODES
@@ -270,8 +271,6 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     cls = DQN if cfg.algo == "dqn" else PPO
     buffer_kw = {}
     if keep:
-        from irl_gym.replay import KeptPrefixReplayBuffer, MarginDQN  # lazy: imports SB3
-
         cls, buffer_kw = MarginDQN, {"replay_buffer_class": KeptPrefixReplayBuffer,
                                      "replay_buffer_kwargs": {"share": float(cfg.teacher_share)}}
     hyper = rollout_per_env(cfg.algo, hyper, cfg.n_envs)
