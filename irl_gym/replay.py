@@ -14,8 +14,8 @@ from the learning-from-demonstrations literature, for an otherwise unmodified SB
   ``J_E(Q) = mean over (s, a_E) of [ max_a (Q(s, a) + m · 1[a ≠ a_E]) − Q(s, a_E) ]``,
 
   which is zero only where the teacher's action beats every other by at least ``m``. Q-learning alone leaves the
-  action gaps of a short-discount reward tiny (a few percent of one step's reward under a learned highway reward), so
-  its greedy policy agrees with the teacher on the teacher's own states little more often than chance; the margin
+  action gaps of a short-discount reward small (under a learned highway reward at γ 0.8, a median of about a fifth of
+  one step's reward), so its greedy policy took the teacher's action on only 32 % of the teacher's own states; the margin
   makes it imitate there while TD learning values everything else. DQfD adds ``J_E`` to the TD loss in one step; here
   it is a second step with the same optimiser, which leaves SB3's ``DQN.train`` untouched.
 
