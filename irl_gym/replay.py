@@ -18,6 +18,9 @@ from the learning-from-demonstrations literature, for an otherwise unmodified SB
   one step's reward), so its greedy policy took the teacher's action on only 32 % of the teacher's own states; the margin
   makes it imitate there while TD learning values everything else. DQfD adds ``J_E`` to the TD loss in one step; here
   it is a second step with the same optimiser, which leaves SB3's ``DQN.train`` untouched.
+- :meth:`MarginDQN.pretrain`: DQfD's pre-training phase, gradient steps on the kept rows alone (TD and margin losses,
+  the target network copied every ``target_update_interval`` steps) before the agent takes its first step, so that it
+  starts out driving like its teacher instead of at random.
 
 SB3 and torch are imported with this module (it subclasses SB3's classes); highway-env never is.
 """
@@ -106,3 +109,29 @@ class MarginDQN(DQN):
             th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
             self.policy.optimizer.step()
         self.logger.record("train/margin_loss", float(np.mean(losses)))
+
+    def pretrain(self, gradient_steps: int) -> int:
+        """DQfD's pre-training: ``gradient_steps`` steps of :meth:`train` (TD on the buffer, which holds only the kept
+        rows yet, then the margin step) before any interaction, the target network copied every
+        ``target_update_interval`` steps. Call after the buffer is prefilled and kept, before ``learn``. Returns the
+        steps taken."""
+        if not isinstance(gradient_steps, int) or gradient_steps < 0:
+            raise ValueError(f"gradient_steps must be an int ≥ 0, got {gradient_steps!r}")
+        if gradient_steps and not getattr(self.replay_buffer, "n_kept", 0):
+            raise ValueError("pretrain needs kept rows: prefill the KeptPrefixReplayBuffer and call keep() first")
+        if self.replay_buffer.size() > self.replay_buffer.n_kept:
+            raise ValueError("pretrain runs before the agent's own transitions: the buffer already holds some")
+        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.utils import polyak_update
+
+        if not hasattr(self, "_logger"):
+            self._logger = configure(None, [])  # learn() sets its own; set_logger would stop it doing so
+        interval = max(int(self.target_update_interval), 1)
+        done = 0
+        while done < gradient_steps:
+            n = min(interval, gradient_steps - done)
+            self.train(gradient_steps=n, batch_size=self.batch_size)
+            done += n
+            polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+            polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        return done

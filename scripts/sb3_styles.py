@@ -127,7 +127,8 @@ def _job(job: dict) -> dict:
                          reward_scale="huber", hyperparameters=job.get("hyperparameters"),
                          **({"teacher_episodes": job["teacher_episodes"], "teacher_beam": job["teacher_beam"],
                              "teacher_reserve": job["teacher_reserve"], "cache_dir": job.get("cache_dir"),
-                             "teacher_share": job.get("teacher_share", 0.0), "teacher_margin": job.get("teacher_margin", 0.0)}
+                             "teacher_share": job.get("teacher_share", 0.0), "teacher_margin": job.get("teacher_margin", 0.0),
+                             "teacher_pretrain": job.get("teacher_pretrain", 0)}
                             if job.get("teacher_episodes") else {}))
         train_agent(job["reward"], agent, tc, progress=False)
         t_train = time.perf_counter() - t0
@@ -152,7 +153,7 @@ def _comparable(job: dict) -> dict:
     return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | (
         {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | (
         {k: job[k] for k in ("teacher_episodes", "teacher_beam", "teacher_reserve")} if job.get("teacher_episodes") else {}) | (
-        {k: job[k] for k in ("teacher_share", "teacher_margin") if job.get(k)}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+        {k: job[k] for k in ("teacher_share", "teacher_margin", "teacher_pretrain") if job.get(k)}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -187,6 +188,8 @@ def main(argv=None) -> int:
                     help="with --teacher-episodes: the fraction of every batch drawn from the teacher's transitions, kept all run (TrainConfig.teacher_share)")
     ap.add_argument("--teacher-margin", type=float, default=0.0,
                     help="with --teacher-episodes: DQfD's large-margin loss on the teacher's transitions (TrainConfig.teacher_margin)")
+    ap.add_argument("--teacher-pretrain", type=int, default=0,
+                    help="with --teacher-episodes: gradient steps on the teacher's transitions before the agent drives (TrainConfig.teacher_pretrain)")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
     ap.add_argument("--seeds", nargs=2, type=int, default=[100, 120], metavar=("FIRST", "STOP"), help="held-out seeds")
     ap.add_argument("--diagnose", action="store_true", help="also the diagnostic, with the agent among its sources")
@@ -198,8 +201,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.teacher_episodes < 0 or args.teacher_beam < 1 or args.teacher_reserve < 0:
         ap.error("--teacher-episodes and --teacher-reserve must be ≥ 0, --teacher-beam ≥ 1")
-    if not 0 <= args.teacher_share < 1 or args.teacher_margin < 0 or ((args.teacher_share or args.teacher_margin) and not args.teacher_episodes):
-        ap.error("--teacher-share in [0, 1) and --teacher-margin ≥ 0 need --teacher-episodes")
+    if (not 0 <= args.teacher_share < 1 or args.teacher_margin < 0 or args.teacher_pretrain < 0
+            or ((args.teacher_share or args.teacher_margin or args.teacher_pretrain) and not args.teacher_episodes)):
+        ap.error("--teacher-share in [0, 1), --teacher-margin ≥ 0 and --teacher-pretrain ≥ 0 need --teacher-episodes")
     if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
         ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
     if args.cells is not None and not args.cells.is_file():
@@ -254,7 +258,8 @@ def main(argv=None) -> int:
                          "style": item["style"]} | ({"keep_best": True, "eval_every": args.eval_every, "eval_seeds": list(range(*args.eval_seeds))}
                                                      if args.keep_best else {}) | (
             {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
-             "cache_dir": args.cache_dir, "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin}
+             "cache_dir": args.cache_dir, "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
+             "teacher_pretrain": args.teacher_pretrain}
             if args.teacher_episodes else {})
         jobs.append(jobs_of[base])
         keys.append((key, base))
@@ -271,7 +276,8 @@ def main(argv=None) -> int:
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
                 "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk,
                 **({"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
-                    "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin}
+                    "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
+             "teacher_pretrain": args.teacher_pretrain}
                    if args.teacher_episodes else {}), "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
@@ -293,7 +299,8 @@ def main(argv=None) -> int:
           + (f", {json.dumps(hyper)}" if hyper else "")
           + (f", a teacher of {args.teacher_episodes} planner drives (beam {args.teacher_beam}, reserve {args.teacher_reserve}"
              + (f", {args.teacher_share:g} of each batch" if args.teacher_share else "")
-             + (f", margin {args.teacher_margin:g}" if args.teacher_margin else "") + ")"
+             + (f", margin {args.teacher_margin:g}" if args.teacher_margin else "")
+             + (f", {args.teacher_pretrain} pre-training steps" if args.teacher_pretrain else "") + ")"
              if args.teacher_episodes else "") + ") on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")
     print("| style | algo | demo seed | SB3 seed | nearest expert | distances (agg / eva / tail) | key metrics vs the expert | collisions "

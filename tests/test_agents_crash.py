@@ -198,6 +198,11 @@ def test_train_with_a_kept_teacher_and_its_margin(tmp_path):
         train_agent(path, tmp_path / "c", TrainConfig(**cfg | {"hyperparameters": {"n_steps": 3}}), progress=False)
     with pytest.raises(ValueError, match=r"teacher_share must be in \[0, 1\)"):
         train_agent(path, tmp_path / "d", TrainConfig(**cfg | {"teacher_share": 1.0}), progress=False)
+    with pytest.raises(ValueError, match="teacher_pretrain must be an int"):
+        train_agent(path, tmp_path / "e", TrainConfig(**cfg | {"teacher_pretrain": -1}), progress=False)
+    pre = TrainConfig(**cfg | {"teacher_share": 0.0, "teacher_margin": 0.0, "teacher_pretrain": 7})  # pretraining alone keeps
+    assert read_agent(train_agent(path, tmp_path / "f", pre, progress=False))["kept_prefill"] == {
+        "rows": 12, "share": 0.0, "margin": 0.0, "pretrain": 7}
 
 
 def _expected_huber_minimiser(targets, probs):
@@ -353,3 +358,8 @@ def test_cli_train_teacher(tmp_path):
     assert read_agent(tmp_path / "c")["kept_prefill"] == {"rows": 6, "share": 0.5, "margin": 0.1}
     res = CliRunner().invoke(app, args[:-8] + ["--out", str(tmp_path / "d"), "--teacher-share", "0.5"])
     assert res.exit_code == 2 and "--teacher-share" in res.output and not (tmp_path / "d").exists()
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "e"), "--teacher-margin", "0.1", "--teacher-pretrain", "5"])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "e")["kept_prefill"] == {"rows": 6, "share": 0.0, "margin": 0.1, "pretrain": 5}
+    res = CliRunner().invoke(app, args[:-8] + ["--out", str(tmp_path / "g"), "--teacher-pretrain", "5"])
+    assert res.exit_code == 2 and "--teacher-pretrain" in res.output and not (tmp_path / "g").exists()

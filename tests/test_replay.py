@@ -87,3 +87,49 @@ def test_margin_dqn_imitates_the_prefilled_actions(margin):
     else:
         assert agree < 0.9  # the TD loss alone leaves the action open
     env.close()
+
+
+def _prefilled_model(margin, n=200):
+    env = gym.make("CartPole-v1")
+    model = MarginDQN("MlpPolicy", env, learning_starts=0, buffer_size=1000, train_freq=1, seed=0, device="cpu",
+                      policy_kwargs={"net_arch": [32]}, replay_buffer_class=KeptPrefixReplayBuffer,
+                      replay_buffer_kwargs={"share": 0.5}, target_update_interval=50)
+    obs = np.random.default_rng(1).normal(0, 0.5, (n, 4)).astype(np.float32)
+    for o in obs:
+        model.replay_buffer.add(o[None], o[None], np.array([[1]]), np.array([1.0], np.float32), np.zeros(1), [{}])
+    model.replay_buffer.keep()
+    model.margin = margin
+    return env, model, obs
+
+
+def test_pretrain_imitates_before_the_first_step_and_leaves_learn_its_logger(tmp_path):
+    """Pre-training alone (no env step) makes the greedy policy take the prefilled action on its states, copies the
+    online net into the target net, and learn() afterwards still writes its own (tensorboard) log."""
+    env, model, obs = _prefilled_model(1.0)
+    before = (model.predict(obs, deterministic=True)[0] == 1).mean()
+    assert model.pretrain(120) == 120
+    assert model.num_timesteps == 0 and model.replay_buffer.size() == 200
+    assert (model.predict(obs, deterministic=True)[0] == 1).mean() == 1.0 and before < 1.0
+    for p, q in zip(model.q_net.parameters(), model.q_net_target.parameters()):
+        assert torch.equal(p, q)  # copied after the last chunk
+    model.tensorboard_log = str(tmp_path)
+    model.learn(20, tb_log_name="dqn")
+    assert list(tmp_path.glob("dqn_*/events.*"))
+    env.close()
+
+
+def test_pretrain_refuses_without_kept_rows_or_after_driving():
+    env = gym.make("CartPole-v1")
+    model = MarginDQN("MlpPolicy", env, learning_starts=0, buffer_size=100, seed=0, device="cpu",
+                      replay_buffer_class=KeptPrefixReplayBuffer)
+    with pytest.raises(ValueError, match="kept rows"):
+        model.pretrain(10)
+    assert model.pretrain(0) == 0
+    env.close()
+    env, model, _ = _prefilled_model(0.5, n=20)
+    model.learn(5)
+    with pytest.raises(ValueError, match="before the agent's own transitions"):
+        model.pretrain(10)
+    with pytest.raises(ValueError, match="int ≥ 0"):
+        model.pretrain(-1)
+    env.close()

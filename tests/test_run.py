@@ -97,10 +97,10 @@ def test_run_quick_writes_report(tmp_path, monkeypatch):
                                             r".*crash_risk=0.2, this run asks for None"):
         check_agent_reuse(work / "agent-tailgating-maxent", RunConfig.quick(rl_steps=400, rl_demos=True), load_reward(rpath), rpath)
     with pytest.raises(StageMismatch, match=r"keep_best=False, this run asks for True.*teacher_episodes=0, this run asks for 2"
-                                            r".*teacher_share=0.0, this run asks for 0.5"):
+                                            r".*teacher_share=0.0, this run asks for 0.5.*teacher_pretrain=0, this run asks for 9"):
         check_agent_reuse(work / "agent-tailgating-maxent", RunConfig.quick(
             workers=1, rl_reward_scale="huber", rl_hyperparameters={"gamma": 0.9}, rl_demos=True, rl_crash_risk=0.2,
-            rl_keep_best=True, rl_teacher_episodes=2, rl_teacher_share=0.5), load_reward(rpath), rpath)
+            rl_keep_best=True, rl_teacher_episodes=2, rl_teacher_share=0.5, rl_teacher_pretrain=9), load_reward(rpath), rpath)
     model = (work / "agent-tailgating-maxent" / "model.zip").read_bytes()
     listing = sorted(p.relative_to(out) for p in out.rglob("*"))
     monkeypatch.setenv("COLUMNS", "1000")  # rich's error box: one line per message
@@ -285,12 +285,15 @@ def test_run_keep_best_and_teacher_reach_the_agents(tmp_path, monkeypatch):
     from irl_gym.highway.run_config import RunConfig
 
     monkeypatch.setenv("IRL_GYM_CACHE", str(tmp_path / "cache"))
-    cfg = RunConfig.from_flat(rl_keep_best=True, rl_teacher_episodes=3, rl_teacher_share=0.5, rl_teacher_margin=0.2)
+    cfg = RunConfig.from_flat(rl_keep_best=True, rl_teacher_episodes=3, rl_teacher_share=0.5, rl_teacher_margin=0.2,
+                              rl_teacher_pretrain=50)
     tc = train_config(cfg, 0, None)
     assert tc.keep_best and tc.teacher_episodes == 3 and tc.cache_dir == str(tmp_path / "cache")  # the run's plan cache
-    assert (tc.teacher_share, tc.teacher_margin) == (0.5, 0.2)
+    assert (tc.teacher_share, tc.teacher_margin, tc.teacher_pretrain) == (0.5, 0.2, 50)
     assert train_config(RunConfig.from_flat(), 0, None).cache_dir is None
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-algo", "ppo", "--rl-teacher-episodes", "2"])
     assert res.exit_code == 2 and "--rl-teacher-episodes" in res.output and not (tmp_path / "r").exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-teacher-margin", "0.2"])
     assert res.exit_code == 2 and "--rl-teacher-margin" in res.output and not (tmp_path / "r").exists()
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-teacher-pretrain", "100"])
+    assert res.exit_code == 2 and "--rl-teacher-pretrain" in res.output and not (tmp_path / "r").exists()

@@ -107,11 +107,13 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
                 "env_config": _traffic(cfg.env_config), "observation": canonical_observation(observation_config(cfg.env_config)),
                 "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": tc.crash_risk, "overlap": tc.overlap,
                 "keep_best": tc.keep_best, "teacher_episodes": tc.teacher_episodes,
-                "teacher_share": tc.teacher_share, "teacher_margin": tc.teacher_margin}
+                "teacher_share": tc.teacher_share, "teacher_margin": tc.teacher_margin,
+                "teacher_pretrain": tc.teacher_pretrain}
     recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")), overlap=rec.get("overlap", False),
                     keep_best="best_eval" in rec, teacher_episodes=(rec.get("teacher") or {}).get("episodes", 0),
                     teacher_share=(rec.get("kept_prefill") or {}).get("share", 0.0),
                     teacher_margin=(rec.get("kept_prefill") or {}).get("margin", 0.0),
+                    teacher_pretrain=(rec.get("kept_prefill") or {}).get("pretrain", 0),
                     observation=canonical_observation(agent_observation(rec)))
     if tc.crash_risk is not None:  # how the crash risk set the crash value
         expected["crash_rule"] = CRASH_RULE

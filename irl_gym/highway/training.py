@@ -150,6 +150,11 @@ class TrainConfig:
         teacher_margin: DQN with prefilled transitions: after each gradient step, one more on DQfD's large-margin loss
             over a batch of them (:class:`irl_gym.replay.MarginDQN`): the prefilled action must beat every other by
             this margin, in learned reward per step (scaled as the agent's rewards are). 0 (default): none.
+        teacher_pretrain: DQN with prefilled transitions: this many gradient steps on them alone (TD, and the margin
+            loss with ``teacher_margin``) before the agent takes its first step (DQfD's pre-training,
+            :meth:`irl_gym.replay.MarginDQN.pretrain`), so it starts out driving like its teacher; pair it with a low
+            ``exploration_initial_eps`` in ``hyperparameters``, or the first steps' random actions hide it. The
+            prefilled transitions are kept as with ``teacher_share``. 0 (default): none.
         torch_threads: torch intra-op threads while training (``None``: leave torch's setting). One by
             default: the [256, 256] MLP's small batches gain nothing from more, and idle OpenMP threads spin
             on the cores the env workers need (measured with ``scripts/bench_train.py`` on 2 cores next to
@@ -183,6 +188,7 @@ class TrainConfig:
     cache_dir: str | None = None
     teacher_share: float = 0.0
     teacher_margin: float = 0.0
+    teacher_pretrain: int = 0
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -208,13 +214,15 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
                          f"{cfg.teacher_episodes}, {cfg.teacher_beam}, {cfg.teacher_reserve}, {cfg.teacher_workers}")
     if not (0 <= cfg.teacher_share < 1) or cfg.teacher_margin < 0:
         raise ValueError(f"teacher_share must be in [0, 1) and teacher_margin ≥ 0, got {cfg.teacher_share}, {cfg.teacher_margin}")
-    keep = bool(cfg.teacher_share or cfg.teacher_margin)
+    if not isinstance(cfg.teacher_pretrain, int) or cfg.teacher_pretrain < 0:
+        raise ValueError(f"teacher_pretrain must be an int ≥ 0 (gradient steps), got {cfg.teacher_pretrain!r}")
+    keep = bool(cfg.teacher_share or cfg.teacher_margin or cfg.teacher_pretrain)
     if keep and (cfg.algo != "dqn" or not (cfg.teacher_episodes or (cfg.demos is not None and cfg.demo_prefill))):
-        raise ValueError("teacher_share / teacher_margin act on a DQN's prefilled transitions: they need algo='dqn' and "
-                         "teacher_episodes or demos (with demo_prefill)")
+        raise ValueError("teacher_share / teacher_margin / teacher_pretrain act on a DQN's prefilled transitions: they need "
+                         "algo='dqn' and teacher_episodes or demos (with demo_prefill)")
     if keep and ({"replay_buffer_class", "replay_buffer_kwargs", "optimize_memory_usage"} & set(cfg.hyperparameters or {})
                  or (cfg.hyperparameters or {}).get("n_steps", 1) != 1):
-        raise ValueError("teacher_share / teacher_margin bring their own replay buffer: leave replay_buffer_class, "
+        raise ValueError("teacher_share / teacher_margin / teacher_pretrain bring their own replay buffer: leave replay_buffer_class, "
                          "replay_buffer_kwargs, optimize_memory_usage and n_steps out of the hyperparameters")
     reward = load_reward(reward_file)
     terminal = resolve_terminal(cfg.terminal, reward)
@@ -288,6 +296,8 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         kept = {"rows": model.replay_buffer.keep() * cfg.n_envs, "share": float(cfg.teacher_share),
                 "margin": float(cfg.teacher_margin)}
         model.margin = float(cfg.teacher_margin) * scale
+        if cfg.teacher_pretrain:
+            kept["pretrain"] = model.pretrain(cfg.teacher_pretrain)
     if cfg.keep_best and not cfg.eval_every:
         raise ValueError("keep_best picks among the periodic evaluations: eval_every must be ≥ 1")
     style_cb = StyleEvalCallback(cfg.env_config, cfg.eval_seeds, cfg.eval_every, reward, horizon=H,
