@@ -206,6 +206,9 @@ def main(argv=None) -> int:
         ap.error("--teacher-share in [0, 1), --teacher-margin ≥ 0 and --teacher-pretrain ≥ 0 need --teacher-episodes")
     if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
         ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
+    teacher = {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
+               "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
+               "teacher_pretrain": args.teacher_pretrain} if args.teacher_episodes else {}
     if args.cells is not None and not args.cells.is_file():
         ap.error(f"--cells: {args.cells} is not a file")
     if args.rewards is not None and not args.rewards.is_dir():
@@ -257,10 +260,7 @@ def main(argv=None) -> int:
                          "demos": str(dpath), "crash_risk": args.crash_risk, "seeds": seeds, "hyperparameters": hyper,
                          "style": item["style"]} | ({"keep_best": True, "eval_every": args.eval_every, "eval_seeds": list(range(*args.eval_seeds))}
                                                      if args.keep_best else {}) | (
-            {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
-             "cache_dir": args.cache_dir, "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
-             "teacher_pretrain": args.teacher_pretrain}
-            if args.teacher_episodes else {})
+            teacher | {"cache_dir": args.cache_dir} if teacher else {})
         jobs.append(jobs_of[base])
         keys.append((key, base))
 
@@ -275,10 +275,7 @@ def main(argv=None) -> int:
         within = near == style and all(e <= KEY_METRIC_TOLERANCE for e in err.values())
         cell = {"style": style, "algo": item["algo"], "demo_seed": item["demo_seed"], "run": item["report"].get("run"),
                 "rl_seed": job["rl_seed"], "steps": args.steps, "hyperparameters": hyper, "crash_risk": args.crash_risk,
-                **({"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
-                    "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
-             "teacher_pretrain": args.teacher_pretrain}
-                   if args.teacher_episodes else {}), "nearest": near,
+                **teacher, "nearest": near,
                 "correct": near == style, "distances": dist, "key_metric_rel_error": err,
                 "collision_rate": res["metrics"]["collision_rate"],
                 "meets_bar": bool(within and res["metrics"]["collision_rate"] <= args.max_collisions),
