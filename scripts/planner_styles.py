@@ -130,7 +130,7 @@ def main(argv=None) -> int:
                                           and m.mean["collision_rate"] <= MAX_PLANNER_COLLISIONS),
                         "metrics": {k: float(v) for k, v in m.mean.items()}, "learn_s": t_learn,
                         "weights": dict(zip(report.feature_names, report.cost_weights)), "curves": report.curves,
-                        "learn_config": dataclasses.asdict(cfg)}
+                        "calibration": report.calibration, "learn_config": dataclasses.asdict(cfg)}
                 if args.diagnose:
                     t1 = time.perf_counter()
                     cell["diagnostic"] = diagnose(reward, style=style, demos=d, seeds=seeds, env_config=env_cfg,

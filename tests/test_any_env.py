@@ -269,6 +269,8 @@ def test_a_policy_round_trains_its_agent_with_the_given_sb3_settings_and_adds_it
     # the round's agent drove from every demo's start (deterministic, ε 0.1, ε 0.3): up to 3 more candidates each
     before = learn(d, dataclasses.replace(cfg, rounds=0))[1].candidates_per_demo
     assert all(b < a <= b + 3 for a, b in zip(report.candidates_per_demo, before))
+    with pytest.raises(ValueError, match="calibrate_rounds plans with the domain's planner"):
+        learn(d, dataclasses.replace(cfg, calibrate_rounds=1))  # refused before any work: no planner to calibrate with
     with pytest.raises(ValueError, match="policy_n_envs"):
         LearnConfig(policy_n_envs=0)
     with pytest.raises(ValueError, match="policy_hyperparameters"):

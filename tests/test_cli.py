@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -90,8 +91,11 @@ def test_record_metrics_learn_pipeline(tmp_path):
     assert plain.feature_map["kind"] == "highway" and "braking" in plain.feature_names and plain.crash_reward is None
     assert "headway_1" in reward.feature_names
     res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "p.npz"), "--candidates", "4", "--rounds", "0",
-                              "--no-cache", "--policy-candidates", "expert:tailgating", "--no-diagnose"])
+                              "--no-cache", "--policy-candidates", "expert:tailgating", "--no-diagnose",
+                              "--calibrate-rounds", "1", "--refine-beam", "2", "--refine-reserve", "0"])
     assert res.exit_code == 0, res.output
+    (cal,) = json.loads((tmp_path / "p.json").read_text())["calibration"]
+    assert cal["round"] == 1 and np.isfinite(cal["plan_margin"]) and "planner calibration" in res.output
     assert "policy candidate expert:tailgating: 2 drives" in res.output, res.output
     assert json.loads((tmp_path / "p.json").read_text())["policy_candidates"][0]["drives"] == 2
     assert "diagnostic" not in json.loads((tmp_path / "p.json").read_text())
@@ -100,6 +104,10 @@ def test_record_metrics_learn_pipeline(tmp_path):
         res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", flag, value])
         assert res.exit_code != 0 and value in res.output
         assert not (tmp_path / "x.npz").exists()
+    res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", "--calibrate-margin", "-0.25"])
+    assert res.exit_code == 2 and "--calibrate-margin" in res.output and not (tmp_path / "x.npz").exists()
+    res = runner.invoke(app, ["learn", str(out), "--out", str(tmp_path / "x.npz"), "--no-cache", "--calibrate-constraints", "some"])
+    assert res.exit_code == 2 and "calibrate_constraints" in res.output and not (tmp_path / "x.npz").exists()
 
 
 def test_cioc_record_and_learn(tmp_path):

@@ -284,3 +284,44 @@ def test_average_rounds_returns_the_mean_of_the_last_fits(tiny_demos, tmp_path):
         LearnConfig(average_rounds=-1)
     with pytest.raises(ValueError, match="average_rounds"):
         LearnConfig(average_rounds=2, reward="neural")
+
+
+def test_calibrate_rounds_make_the_demos_score_at_least_as_well_as_the_plans(tiny_demos, tmp_path):
+    """Calibration starts from the learned reward; the first round's plans, planned again here under that reward,
+    score above the demos, and under the calibrated reward the demos' mean features score at least as well as them
+    (and as every later round's, which the report's violation states)."""
+    from irl_gym.trajectory.rollout import cached_map
+
+    cache = str(tmp_path / "cache")
+    base = LearnConfig(candidates=4, rounds=1, beam=2, crash="infeasible", features={"kind": "highway_style"},
+                       cache_dir=cache, refine_beam=6, refine_reserve=1)
+    learned, plain = learn(tiny_demos, base)
+    reward, cal = learn(tiny_demos, dataclasses.replace(base, calibrate_rounds=2))
+    assert plain.calibration == [] and len(cal.calibration) >= 1
+    assert cal.curves == plain.curves  # the same constraint generation before calibration
+    first = cal.calibration[0]
+    assert first["plan_margin"] > 0 and first["constraints"] == 1  # the round's own plans
+    _, every = learn(tiny_demos, dataclasses.replace(base, calibrate_rounds=1, calibrate_constraints="all"))
+    assert every.calibration[0]["constraints"] == 2  # and the one constraint-generation round's
+    fmap = {"kind": "highway_style"}
+    jobs = [{"domain": HIGHWAY.name, "env_config": TINY, "seed": int(ep.seed), "options": ep.options, "features": fmap,
+             "horizon": 6, "beam": 6, "reserve": 1, "crash": "infeasible", "cost_weights": learned.cost_weights.tolist()}
+            for ep in tiny_demos]
+    plans = cached_map("plans", jobs, None)
+    replays = cached_map("candidates", [{"domain": HIGHWAY.name, "env_config": TINY, "seed": int(ep.seed), "options": ep.options,
+                                         "controller": {"kind": "actions", "actions": ep.actions.astype(int).tolist()},
+                                         "features": fmap, "horizon": 6} for ep in tiny_demos], None)
+    gap = np.mean([p.feature_sum - r.feature_sum for p, r in zip(plans, replays)], axis=0)
+    assert learned.cost_weights @ gap < 0  # the learned reward scores its plans above the demos
+    assert reward.cost_weights @ gap >= -1e-9  # the calibrated one does not
+    assert all(e.get("violation", 0.0) <= 1e-8 for e in cal.calibration)
+    assert not np.allclose(reward.cost_weights, learned.cost_weights)
+    assert cal.timings_s["calibration_s"] > 0
+    with pytest.raises(ValueError, match="calibrate"):
+        LearnConfig(calibrate_rounds=-1)
+    with pytest.raises(ValueError, match="calibrate"):
+        LearnConfig(calibrate_margin=-0.1)
+    with pytest.raises(ValueError, match="calibrate_rounds"):
+        LearnConfig(calibrate_rounds=1, reward="neural")
+    with pytest.raises(ValueError, match="calibrate_constraints"):
+        LearnConfig(calibrate_constraints="some")

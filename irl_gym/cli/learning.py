@@ -56,6 +56,9 @@ def learn(
     refine_reserve: int = typer.Option(4, min=0, help="highway: safe reserve nodes of the refinement rounds' planner."),
     feature_tolerance: Optional[float] = typer.Option(None, help="maxent/mmp: (> 0) stop constraint generation once a round's plans (or policy drives) match the demos' feature expectations per step within this (max over features); --rounds is then the most rounds (default: always --rounds rounds)."),
     average_rounds: int = typer.Option(0, min=0, help="maxent/mmp, linear: the reward is the mean of the last this many fits' weights (the final one included) instead of the final fit (0 or 1: the final fit)."),
+    calibrate_rounds: int = typer.Option(0, min=0, help="maxent/mmp, linear, highway: after learning, rounds of planner calibration: plan from every demo's start with the refinement planner (--refine-beam, --refine-reserve) and, while the plans score above the demos, move the weights the least that makes the demos score at least as well as every round's plans (0: none)."),
+    calibrate_margin: float = typer.Option(0.0, min=0.0, help="maxent/mmp with --calibrate-rounds: how much more than each round's plans the demos must score, in learned reward per step."),
+    calibrate_constraints: str = typer.Option("calibration", help="maxent/mmp with --calibrate-rounds: the planned sets the demos must score at least as well as: calibration (the calibration rounds' plans) or all (every constraint-generation round's plans too)."),
     plan_demos: Optional[int] = typer.Option(None, min=1, help="highway: demos planned per constraint-generation round, a rotating subset (default: all; irl-gym run --full plans 10)."),
     reward: RewardKind = typer.Option(RewardKind.linear, help="linear (default), neural (torch MLP per step; maxent) or gp (cioc)."),
     cache_dir: Optional[pathlib.Path] = typer.Option(None, help="Candidate cache (default: $IRL_GYM_CACHE or ~/.cache/irl-gym)."),
@@ -127,7 +130,8 @@ def learn(
                           features=_features_option(features, d, env_id), policy_steps=policy_steps,
                           policy_candidates=tuple(str(a) for a in policy_candidates), candidate_weights=candidate_weights,
                           feature_tolerance=feature_tolerance, refine_rounds=refine_rounds, refine_beam=refine_beam,
-                          refine_reserve=refine_reserve, average_rounds=average_rounds, policy_algo=policy_algo,
+                          refine_reserve=refine_reserve, average_rounds=average_rounds, calibrate_rounds=calibrate_rounds,
+                          calibrate_margin=calibrate_margin, calibrate_constraints=calibrate_constraints, policy_algo=policy_algo,
                           policy_hyperparameters=parse_json_option(hyperparameters, "--hyperparameters"), policy_n_envs=n_envs or 1)
     except ValueError as e:
         raise typer.BadParameter(str(e)) from None
@@ -237,6 +241,17 @@ def _print_report(model, report, algo: str) -> None:
                   "" if pg is None else f"{pg:.3f}" + (" (stop)" if r.get("stopped") else ""),
                   "" if pm is None else f"{pm:+.3f}")
     console.print(c)
+    if report.calibration:
+        k = Table(title="planner calibration (plans' margin: their learned return per step above the demos'; "
+                        "change: standardised distance of the weights from the learned ones)")
+        for col in ("round", "plans' feature gap", "plans' margin", "crashed plans", "constraints (binding)", "change"):
+            k.add_column(col)
+        for r in report.calibration:
+            moved = "constraints" in r
+            k.add_row(str(r["round"]), f"{r['plan_feature_gap']:.3f}", f"{r['plan_margin']:+.3f}", str(r["plan_collisions"]),
+                      f"{r['constraints']} ({r['active']})" if moved else "(stop)",
+                      f"{r['change']:.3f} of {r['start_norm']:.3f}" if moved else "")
+        console.print(k)
     for pc in report.policy_candidates:
         margin = "n/a (every drive crashed)" if pc["demo_margin"] is None else f"{pc['demo_margin']:+.3f}"
         console.print(f"policy candidate {pc['agent']}: {pc['drives']} drives, {pc['crashed']} crashed; "

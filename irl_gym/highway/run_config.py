@@ -130,7 +130,8 @@ FLAT: dict[str, tuple[str, str]] = {
     "reserve": ("learn", "reserve"), "plan_demos": ("learn", "plan_demos"), "crash": ("learn", "crash"),
     "features": ("learn", "features"), "refine_rounds": ("learn", "refine_rounds"), "refine_beam": ("learn", "refine_beam"),
     "refine_reserve": ("learn", "refine_reserve"), "feature_tolerance": ("learn", "feature_tolerance"),
-    "average_rounds": ("learn", "average_rounds"),
+    "average_rounds": ("learn", "average_rounds"), "calibrate_rounds": ("learn", "calibrate_rounds"),
+    "calibrate_margin": ("learn", "calibrate_margin"), "calibrate_constraints": ("learn", "calibrate_constraints"),
     "rl_algo": ("train", "algo"), "rl_steps": ("train", "steps"), "n_envs": ("train", "n_envs"),
     "rl_eval_every": ("train", "eval_every"), "rl_reward_scale": ("train", "reward_scale"),
     "rl_hyperparameters": ("train", "hyperparameters"), "rl_crash_risk": ("train", "crash_risk"),
@@ -165,7 +166,9 @@ def learn_settings(cfg: RunConfig, algo: str) -> dict:
             "features": _features_setting(lc.features)} | (
         {"refine_rounds": lc.refine_rounds, "refine_beam": lc.refine_beam, "refine_reserve": lc.refine_reserve}
         if lc.refine_rounds else {}) | ({"feature_tolerance": lc.feature_tolerance} if lc.feature_tolerance else {}) | (
-        {"average_rounds": lc.average_rounds} if lc.average_rounds > 1 else {})
+        {"average_rounds": lc.average_rounds} if lc.average_rounds > 1 else {}) | (
+        {"calibrate_rounds": lc.calibrate_rounds, "calibrate_margin": lc.calibrate_margin,
+         "calibrate_constraints": lc.calibrate_constraints} if lc.calibrate_rounds else {})
 
 
 def _features_setting(features: dict | None):

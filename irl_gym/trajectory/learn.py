@@ -40,13 +40,14 @@ from irl_gym.demos import Demonstrations, DemonstrationError
 from irl_gym.envspec import env_config_of as generic_env_config_of
 from irl_gym.features.base import make_feature_map
 from irl_gym.rewards import LinearReward, NeuralReward, RewardModel
-from irl_gym.trajectory import maxent, mmp
+from irl_gym.trajectory import calibration, maxent, mmp
 from irl_gym.trajectory.domain import TrajectoryDomain, domain_for_env, resolve_domain
 from irl_gym.trajectory.rollout import Trajectory, cached_map
 
 ALGOS = ("maxent", "mmp")
 CRASH_MODES = ("infeasible", "absorbing")
 CANDIDATE_WEIGHTS = ("uniform", "proposal")
+CALIBRATE_CONSTRAINTS = ("calibration", "all")
 
 
 @dataclass
@@ -119,6 +120,17 @@ class LearnConfig:
             of the final fit's. Constraint generation can swing between rewards that each rule out the last round's
             plans and prefer another way of missing the demos; the mean of the swing is a reward between them. 0 or 1
             (default): the final fit. Linear rewards only.
+        calibrate_rounds / calibrate_margin: after learning (and ``average_rounds``), this many rounds of planner
+            calibration (:mod:`irl_gym.trajectory.calibration`): plan from every demo's start under the current
+            reward with the refinement planner (``refine_beam``, ``refine_reserve``); when the plans score above
+            the demos (by more than ``-calibrate_margin`` per step on average), the learned weights are moved the
+            least, in standardised units, that makes the demos' mean feature sums score at least as well as each
+            calibration round's plans (``calibrate_constraints="calibration"``, default; ``"all"``: each
+            constraint-generation round's plans too), by ``calibrate_margin`` learned reward per step. MaxEnt matches the demos' feature expectations under its own soft distribution over the
+            candidates, the planner takes the argmax; calibration makes the argmax's features answer to the demos'
+            (apprenticeship learning's projection, Abbeel & Ng 2004). The reward is the last projection; rounds stop
+            early once the plans no longer score above the demos. 0 (default): none. Linear rewards, a domain
+            with a planner (highway) only.
     """
 
     algo: str = "maxent"
@@ -154,6 +166,9 @@ class LearnConfig:
     refine_beam: int = 16
     refine_reserve: int = 4
     average_rounds: int = 0
+    calibrate_rounds: int = 0
+    calibrate_margin: float = 0.0
+    calibrate_constraints: str = "calibration"
 
     def __post_init__(self):
         if isinstance(self.policy_candidates, (str, bytes)) or not all(isinstance(a, str) for a in self.policy_candidates):
@@ -189,6 +204,13 @@ class LearnConfig:
             raise ValueError(f"average_rounds must be ≥ 0, got {self.average_rounds}")
         if self.average_rounds > 1 and self.reward == "neural":
             raise ValueError("average_rounds averages linear cost weights: not for reward='neural'")
+        if self.calibrate_rounds < 0 or not self.calibrate_margin >= 0:
+            raise ValueError(f"calibrate_rounds ≥ 0 and calibrate_margin ≥ 0 required, got {self.calibrate_rounds}, "
+                             f"{self.calibrate_margin!r}")
+        if self.calibrate_constraints not in CALIBRATE_CONSTRAINTS:
+            raise ValueError(f"calibrate_constraints must be one of {CALIBRATE_CONSTRAINTS}, got {self.calibrate_constraints!r}")
+        if self.calibrate_rounds and self.reward == "neural":
+            raise ValueError("calibrate_rounds projects linear cost weights: not for reward='neural'")
         if self.rounds < 0 or self.beam < 1 or self.workers < 1:
             raise ValueError(f"rounds ≥ 0, beam ≥ 1 and workers ≥ 1 required, got {self.rounds}, {self.beam}, {self.workers}")
 
@@ -208,6 +230,10 @@ class LearnReport:
     #: per ``LearnConfig.policy_candidates`` agent: its drives, how many crashed, and the learned reward's mean
     #: margin of each demo over the agent's crash-free drive from the same start (return, undiscounted sum)
     policy_candidates: list[dict] = field(default_factory=list)
+    #: per ``LearnConfig.calibrate_rounds`` round: its plans' ``plan_feature_gap`` and ``plan_margin`` under the
+    #: reward they were planned with, their mean per-step ``feature_gaps`` by feature (plans minus demos), and (when the weights moved) the projection's ``constraints``, ``active``
+    #: (binding) ones, standardised ``change`` against the start's ``start_norm``, and the ``violation`` left
+    calibration: list[dict] = field(default_factory=list)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), indent=2)
@@ -350,6 +376,15 @@ def _fit(cfg: LearnConfig, replays: list[Trajectory], support: list[list[Traject
                        iterations=cfg.iterations, w0=w, margin_scale=cfg.margin_scale)
 
 
+def _plan_job(dom: TrajectoryDomain, ep, env_cfg: dict | None, fmap: dict, H: int, beam: int, reserve: int, crash: str,
+              w, neural: NeuralReward | None) -> dict:
+    """One plan job from ``ep``'s start under the current cost (or neural reward)."""
+    pj = {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap,
+          "horizon": H, "beam": beam} | ({"reserve": reserve} if reserve else {}) \
+        | ({"crash": "infeasible"} if crash == "infeasible" else {})
+    return pj | ({"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()})
+
+
 def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, replays: list[Trajectory], rnd: int,
                env_cfg: dict | None, fmap: dict, H: int, w, neural: NeuralReward | None, crash: str) -> tuple[list[int], list[dict]]:
     """Round ``rnd``'s demos to plan from (a rotating subset of ``plan_demos``) and their plan jobs (the refinement
@@ -359,15 +394,48 @@ def _plan_jobs(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, r
     subset = [(rnd * n_plan + j) % len(demos) for j in range(n_plan)]  # rotate through the demos
     jobs = []
     for i in subset:
-        ep, r = demos[i], replays[i]
-        pj = {"domain": dom.name, "env_config": env_cfg, "seed": int(ep.seed), "options": ep.options, "features": fmap,
-              "horizon": H, "beam": beam} | ({"reserve": reserve} if reserve else {}) \
-            | ({"crash": "infeasible"} if crash == "infeasible" else {})
-        pj |= {"reward": neural.to_dict()} if neural is not None else {"cost_weights": w.tolist()}
+        pj = _plan_job(dom, demos[i], env_cfg, fmap, H, beam, reserve, crash, w, neural)
         if cfg.algo == "mmp":
-            pj |= {"demo_signature": r.signature.tolist(), "margin_scale": cfg.margin_scale}
+            pj |= {"demo_signature": replays[i].signature.tolist(), "margin_scale": cfg.margin_scale}
         jobs.append(pj)
     return subset, jobs
+
+
+def _set_gap(new: list[tuple[int, Trajectory]], replays: list[Trajectory], H: int) -> np.ndarray:
+    """A planned set's mean feature sums minus its demos', per step: the row ``g`` of its calibration constraint."""
+    return np.mean([t.feature_sum - replays[i].feature_sum for i, t in new], axis=0) / H
+
+
+def _calibrate(dom: TrajectoryDomain, cfg: LearnConfig, demos: Demonstrations, replays: list[Trajectory],
+               support: list[list[Trajectory]], plan_sets: list[list[tuple[int, Trajectory]]], env_cfg: dict | None,
+               fmap: dict, names: list[str], H: int, w: np.ndarray, crash: str, progress: bool) -> tuple[np.ndarray, list[dict]]:
+    """``cfg.calibrate_rounds`` rounds of planner calibration from the learned cost ``w`` (see ``LearnConfig``)."""
+    d = len(names)
+    demo_phi = np.stack([r.feature_sum for r in replays])
+    scale = maxent.feature_scale(demo_phi, [np.stack([c.feature_sum for c in cs]) if cs else np.zeros((0, d)) for cs in support])
+    gaps = [_set_gap(new, replays, H) for new in plan_sets if new] if cfg.calibrate_constraints == "all" else []
+    w0, w = np.asarray(w, dtype=np.float64), np.asarray(w, dtype=np.float64)
+    out: list[dict] = []
+    for k in range(cfg.calibrate_rounds):
+        jobs = [_plan_job(dom, ep, env_cfg, fmap, H, cfg.refine_beam, cfg.refine_reserve, crash, w, None) for ep in demos]
+        plans = cached_map("plans", jobs, cfg.cache_dir, workers=cfg.workers, progress=progress,
+                           desc=f"calibration {k + 1}", unit="plan")
+        new = list(enumerate(plans))
+        gap, margin = _round_match(new, replays, LinearReward.from_cost_weights(w, names, feature_map=fmap), H)
+        g = _set_gap(new, replays, H)
+        entry = {"round": k + 1, "plan_feature_gap": gap, "plan_margin": margin,
+                 "plan_collisions": int(sum(bool(p.terminated) for p in plans)),
+                 "feature_gaps": {n: float(x) for n, x in zip(names, g)}}
+        out.append(entry)
+        if margin <= -cfg.calibrate_margin:
+            entry["stopped"] = "the demos score at least as well as the plans"
+            break
+        gaps.append(g)
+        p = calibration.project_cost(w0, np.stack(gaps), cfg.calibrate_margin, scale)
+        w = p.cost_weights
+        entry |= {"constraints": len(gaps), "active": p.active, "change": p.change, "start_norm": p.start_norm,
+                  "violation": p.violation}
+    return w, out
 
 
 def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress: bool = False,
@@ -389,6 +457,8 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     dom = resolve_domain(cfg.domain) if cfg.domain is not None else domain_for_env(env_id_of(demos))
     env_cfg = env_config if env_config is not None else dom.env_config_of(demos)
     crash = cfg.crash or getattr(dom, "default_crash", "infeasible")
+    if cfg.calibrate_rounds and not getattr(dom, "has_planner", True):
+        raise ValueError(f"calibrate_rounds plans with the domain's planner: the {dom.name!r} domain has none")
     workdir = _workdir(cfg)
     H = max(len(ep) for ep in demos)
     rng = np.random.default_rng(cfg.seed)
@@ -431,6 +501,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
     timings["plans_s"] = 0.0
     total_rounds = cfg.rounds + (cfg.refine_rounds if getattr(dom, "has_planner", True) else 0)
     fits = []
+    plan_sets: list[list[tuple[int, Trajectory]]] = []  # each planner round's (demo index, plan) pairs
     for rnd in range(total_rounds + 1):
         cands = [_dedupe([c for c in cs if not np.array_equal(c.actions, r.actions)]) for cs, r in zip(cands, replays)]
         # crash='infeasible': crashed candidates leave the support of demos that did not crash themselves
@@ -451,6 +522,7 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
             for i, p in zip(planned, plans):
                 cands[i].append(dataclasses.replace(p, proposal="plan"))
             new = list(zip(planned, plans))
+            plan_sets.append(new)
         else:  # policy in the loop: an agent trained on the current reward drives from every demo's start
             current = neural if neural is not None else LinearReward.from_cost_weights(w, names, feature_map=fmap)
             round_specs = dom.policy_round(current, demos, env_cfg, horizon=H, round_index=rnd, seed=cfg.seed,
@@ -475,6 +547,11 @@ def learn(demos: Demonstrations, config: LearnConfig | None = None, *, progress:
         k = min(cfg.average_rounds, len(fits))
         w = np.mean(fits[-k:], axis=0)
         report.curves[-1]["averaged_fits"] = k
+    if cfg.calibrate_rounds:
+        tc = time.perf_counter()
+        w, report.calibration = _calibrate(dom, cfg, demos, replays, support, plan_sets, env_cfg, fmap, names, H, w,
+                                           crash, progress)
+        timings["calibration_s"] = time.perf_counter() - tc
     report.cost_weights = [] if w is None else [float(x) for x in w]
     report.candidates_per_demo = [len(c) for c in cands]
     report.timings_s = timings
