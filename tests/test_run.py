@@ -255,6 +255,8 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     out = tmp_path / "r"
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--plan-demos", "2", "--all-plan-demos"])
     assert res.exit_code == 2 and "choose one of" in res.output and "--all-plan-demos" in res.output
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--candidate-weights", "some"])
+    assert res.exit_code == 2 and "--candidate-weights" in res.output and not out.exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--calibrate-constraints", "some"])
     assert res.exit_code == 2 and "--calibrate-constraints" in res.output and not out.exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--feature-tolerance", "0"])
@@ -264,7 +266,7 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(out), "--workers", "1", "--rounds", "1", "--all-plan-demos",
                                    "--planner-beam", "4", "--planner-reserve", "1", "--no-diagnose", "--refine-rounds", "1",
                                    "--refine-beam", "3", "--refine-reserve", "1", "--features", '{"speed_width": 2.5}',
-                                   "--average-rounds", "2", "--calibrate-rounds", "1"])
+                                   "--average-rounds", "2", "--calibrate-rounds", "1", "--candidate-weights", "proposal"])
     assert res.exit_code == 0, res.output
     results = json.loads((out / "results.json").read_text())
     cfg = results["config"]
@@ -277,6 +279,7 @@ def test_run_learner_and_planner_options_reach_the_config(tmp_path, monkeypatch)
     assert rep["run_learn_config"]["refine_rounds"] == 1
     assert rep["run_learn_config"]["average_rounds"] == cfg["learn"]["average_rounds"] == 2 and curves[-1]["averaged_fits"] == 2
     assert rep["run_learn_config"]["calibrate_rounds"] == cfg["learn"]["calibrate_rounds"] == 1 and len(rep["calibration"]) == 1
+    assert rep["run_learn_config"]["candidate_weights"] == cfg["learn"]["candidate_weights"] == "proposal"
     assert cfg["learn"]["features"]["speed_width"] == 2.5 and rep["run_learn_config"]["features"]["speed_width"] == 2.5
     from irl_gym.rewards import load_reward
 

@@ -15,7 +15,7 @@ from irl_gym.highway.experts import STYLES
 from irl_gym.highway.pipeline import run as run_pipeline
 from irl_gym.highway.resume import StageMismatch
 from irl_gym.highway.run_config import RunConfig
-from irl_gym.trajectory.learn import CALIBRATE_CONSTRAINTS
+from irl_gym.trajectory.learn import CALIBRATE_CONSTRAINTS, CANDIDATE_WEIGHTS
 
 
 class RLAlgo(str, Enum):
@@ -72,6 +72,7 @@ def run(
     refine_reserve: Optional[int] = typer.Option(None, min=0, help="Safe reserve nodes of the refinement rounds' planner (default 4)."),
     feature_tolerance: Optional[float] = typer.Option(None, help="(> 0) stop constraint generation once a round's plans match the demos' feature expectations per step within this (see irl-gym learn). Default: always --rounds rounds."),
     average_rounds: Optional[int] = typer.Option(None, min=0, help="Each learned reward is the mean of its last this many fits' weights (see irl-gym learn). Default 0: the final fit."),
+    candidate_weights: Optional[str] = typer.Option(None, help="MaxEnt's importance weights of the candidates: uniform (default) or proposal (each proposal, e.g. the perturbed replays, the plans, each expert family, weighs one trajectory; see irl-gym learn)."),
     calibrate_rounds: Optional[int] = typer.Option(None, min=0, help="Rounds of planner calibration after learning each reward (see irl-gym learn). Default 0."),
     calibrate_margin: Optional[float] = typer.Option(None, min=0.0, help="With --calibrate-rounds: how much more than each round's plans the demos must score, per step (see irl-gym learn). Default 0."),
     calibrate_constraints: Optional[str] = typer.Option(None, help="With --calibrate-rounds: calibration (default) or all (see irl-gym learn)."),
@@ -98,6 +99,9 @@ def run(
         raise typer.BadParameter("choose one of --plan-demos and --all-plan-demos", param_hint="--plan-demos")
     if feature_tolerance is not None and not feature_tolerance > 0:
         raise typer.BadParameter(f"must be > 0, got {feature_tolerance}", param_hint="--feature-tolerance")
+    if candidate_weights is not None and candidate_weights not in CANDIDATE_WEIGHTS:
+        raise typer.BadParameter(f"must be one of {', '.join(CANDIDATE_WEIGHTS)}, got {candidate_weights!r}",
+                                 param_hint="--candidate-weights")
     if calibrate_constraints is not None and calibrate_constraints not in CALIBRATE_CONSTRAINTS:
         raise typer.BadParameter(f"must be one of {', '.join(CALIBRATE_CONSTRAINTS)}, got {calibrate_constraints!r}",
                                  param_hint="--calibrate-constraints")
@@ -105,7 +109,8 @@ def run(
                         ("planner_reserve", planner_reserve), ("refine_rounds", refine_rounds), ("refine_beam", refine_beam),
                         ("refine_reserve", refine_reserve), ("feature_tolerance", feature_tolerance),
                         ("average_rounds", average_rounds), ("calibrate_rounds", calibrate_rounds),
-                        ("calibrate_margin", calibrate_margin), ("calibrate_constraints", calibrate_constraints)):
+                        ("calibrate_margin", calibrate_margin), ("calibrate_constraints", calibrate_constraints),
+                        ("candidate_weights", candidate_weights)):
         if value is not None:
             kw[name] = value
     if all_plan_demos:

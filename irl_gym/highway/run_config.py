@@ -132,6 +132,7 @@ FLAT: dict[str, tuple[str, str]] = {
     "refine_reserve": ("learn", "refine_reserve"), "feature_tolerance": ("learn", "feature_tolerance"),
     "average_rounds": ("learn", "average_rounds"), "calibrate_rounds": ("learn", "calibrate_rounds"),
     "calibrate_margin": ("learn", "calibrate_margin"), "calibrate_constraints": ("learn", "calibrate_constraints"),
+    "candidate_weights": ("learn", "candidate_weights"),
     "rl_algo": ("train", "algo"), "rl_steps": ("train", "steps"), "n_envs": ("train", "n_envs"),
     "rl_eval_every": ("train", "eval_every"), "rl_reward_scale": ("train", "reward_scale"),
     "rl_hyperparameters": ("train", "hyperparameters"), "rl_crash_risk": ("train", "crash_risk"),
@@ -167,6 +168,7 @@ def learn_settings(cfg: RunConfig, algo: str) -> dict:
         {"refine_rounds": lc.refine_rounds, "refine_beam": lc.refine_beam, "refine_reserve": lc.refine_reserve}
         if lc.refine_rounds else {}) | ({"feature_tolerance": lc.feature_tolerance} if lc.feature_tolerance else {}) | (
         {"average_rounds": lc.average_rounds} if lc.average_rounds > 1 else {}) | (
+        {"candidate_weights": lc.candidate_weights} if lc.candidate_weights != "uniform" else {}) | (
         {"calibrate_rounds": lc.calibrate_rounds, "calibrate_margin": lc.calibrate_margin,
          "calibrate_constraints": lc.calibrate_constraints} if lc.calibrate_rounds else {})
 

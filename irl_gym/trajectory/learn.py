@@ -12,7 +12,9 @@ factory, a per-step signature, proposal controllers, a planner, agent drives); h
 3. fit the cost (MaxEnt: L-BFGS on the convex likelihood; MMP: subgradient eq. 13.10) over each demo's
    support — with ``crash="infeasible"`` (default) its crash-free candidates only;
 4. for ``rounds`` rounds, plan from each demo's start under the current cost (MMP: loss-augmented) with the
-   domain's planner, add the plans to the candidate sets and refit (constraint generation).
+   domain's planner, add the plans to the candidate sets and refit (constraint generation);
+5. optionally (``calibrate_rounds``) calibrate the reward against the planner's own plans
+   (:mod:`irl_gym.trajectory.calibration`).
 
 With ``LearnConfig.policy_candidates`` (agent directories, e.g. SB3 agents trained on an earlier reward), each
 policy also drives from every demo's start state and its trajectory joins that demo's candidates: the
