@@ -570,7 +570,7 @@ def _round_match(new: list[tuple[int, Trajectory]], replays: list[Trajectory], r
     expectations (paired by demo) and their mean learned return per step above the demo's (``nan`` when none)."""
     if not new:
         return float("nan"), float("nan")
-    d = np.mean([t.feature_sum - replays[i].feature_sum for i, t in new], axis=0) / H
+    d = _set_gap(new, replays, H)
     m = np.mean([float(np.sum(reward(t.features)) - np.sum(reward(replays[i].features))) for i, t in new]) / H
     return float(np.max(np.abs(d))), float(m)
 
