@@ -128,14 +128,17 @@ def _job(job: dict) -> dict:
                          **({"teacher_episodes": job["teacher_episodes"], "teacher_beam": job["teacher_beam"],
                              "teacher_reserve": job["teacher_reserve"], "cache_dir": job.get("cache_dir"),
                              "teacher_share": job.get("teacher_share", 0.0), "teacher_margin": job.get("teacher_margin", 0.0),
-                             "teacher_pretrain": job.get("teacher_pretrain", 0)}
+                             "teacher_pretrain": job.get("teacher_pretrain", 0),
+                             "teacher_margin_spread": job.get("teacher_margin_spread", 0.0)}
                             if job.get("teacher_episodes") else {}))
         train_agent(job["reward"], agent, tc, progress=False)
         t_train = time.perf_counter() - t0
         write_json_atomic(done, {"job": _comparable(job), "train_s": t_train})
     res = evaluate_agent(job["agent"], episodes=len(job["seeds"]), seed=job["seeds"][0], use_agent_config=False)
     reward = load_reward(agent / "reward.npz")
-    reward.crash_reward = json.loads((agent / "agent.json").read_text()).get("crash_reward")  # as it was trained
+    rec = json.loads((agent / "agent.json").read_text())
+    reward.crash_reward = rec.get("crash_reward")  # as it was trained
+    kept = rec.get("kept_prefill")
     H = horizon_of(None)
     env = make_highway_env(None)
     try:
@@ -145,7 +148,8 @@ def _job(job: dict) -> dict:
     return {"train_s": t_train, "metrics": {k: float(v) for k, v in res["metrics"].mean.items()},
             "metrics_obj": res["metrics"],
             "learned_return_per_step": float(np.mean([learned_return(reward, e, H) for e in res["episodes"]])) / H,
-            "expert_return_per_step": float(np.mean([learned_return(reward, e, H) for e in expert_eps])) / H}
+            "expert_return_per_step": float(np.mean([learned_return(reward, e, H) for e in expert_eps])) / H,
+            **({"teacher_margin_used": kept["margin"]} if kept else {})}
 
 
 def _comparable(job: dict) -> dict:
@@ -153,7 +157,7 @@ def _comparable(job: dict) -> dict:
     return {k: job.get(k) for k in ("steps", "rl_seed", "crash_risk", "hyperparameters")} | (
         {k: job[k] for k in ("keep_best", "eval_every", "eval_seeds")} if job.get("keep_best") else {}) | (
         {k: job[k] for k in ("teacher_episodes", "teacher_beam", "teacher_reserve")} if job.get("teacher_episodes") else {}) | (
-        {k: job[k] for k in ("teacher_share", "teacher_margin", "teacher_pretrain") if job.get(k)}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
+        {k: job[k] for k in ("teacher_share", "teacher_margin", "teacher_pretrain", "teacher_margin_spread") if job.get(k)}) | {"weights": load_reward(job["reward"]).to_dict()["arrays"]["weights"].tolist()}
 
 
 def main(argv=None) -> int:
@@ -188,6 +192,9 @@ def main(argv=None) -> int:
                     help="with --teacher-episodes: the fraction of every batch drawn from the teacher's transitions, kept all run (TrainConfig.teacher_share)")
     ap.add_argument("--teacher-margin", type=float, default=0.0,
                     help="with --teacher-episodes: DQfD's large-margin loss on the teacher's transitions (TrainConfig.teacher_margin)")
+    ap.add_argument("--teacher-margin-spread", type=float, default=0.0,
+                    help="with --teacher-episodes: the margin as this fraction of the spread of the demos' per-step learned "
+                         "rewards, in place of --teacher-margin (TrainConfig.teacher_margin_spread; a sixth: 0.1667)")
     ap.add_argument("--teacher-pretrain", type=int, default=0,
                     help="with --teacher-episodes: gradient steps on the teacher's transitions before the agent drives (TrainConfig.teacher_pretrain)")
     ap.add_argument("--max-collisions", type=float, default=PLANNER_MAX_COLLISIONS)
@@ -201,14 +208,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.teacher_episodes < 0 or args.teacher_beam < 1 or args.teacher_reserve < 0:
         ap.error("--teacher-episodes and --teacher-reserve must be ≥ 0, --teacher-beam ≥ 1")
-    if (not 0 <= args.teacher_share < 1 or args.teacher_margin < 0 or args.teacher_pretrain < 0
-            or ((args.teacher_share or args.teacher_margin or args.teacher_pretrain) and not args.teacher_episodes)):
-        ap.error("--teacher-share in [0, 1), --teacher-margin ≥ 0 and --teacher-pretrain ≥ 0 need --teacher-episodes")
+    if (not 0 <= args.teacher_share < 1 or args.teacher_margin < 0 or args.teacher_pretrain < 0 or args.teacher_margin_spread < 0
+            or ((args.teacher_share or args.teacher_margin or args.teacher_margin_spread or args.teacher_pretrain)
+                and not args.teacher_episodes)):
+        ap.error("--teacher-share in [0, 1), --teacher-margin ≥ 0, --teacher-margin-spread ≥ 0 and --teacher-pretrain ≥ 0 "
+                 "need --teacher-episodes")
+    if args.teacher_margin and args.teacher_margin_spread:
+        ap.error("give --teacher-margin or --teacher-margin-spread, not both")
     if args.steps < 1 or args.demos < 1 or args.rl_seeds < 1 or args.seeds[1] <= args.seeds[0] or not 0 < args.crash_risk < 1:
         ap.error("--steps, --demos and --rl-seeds must be ≥ 1, --seeds FIRST STOP must have FIRST < STOP, --crash-risk in (0, 1)")
     teacher = {"teacher_episodes": args.teacher_episodes, "teacher_beam": args.teacher_beam, "teacher_reserve": args.teacher_reserve,
                "teacher_share": args.teacher_share, "teacher_margin": args.teacher_margin,
-               "teacher_pretrain": args.teacher_pretrain} if args.teacher_episodes else {}
+               "teacher_pretrain": args.teacher_pretrain,
+               **({"teacher_margin_spread": args.teacher_margin_spread} if args.teacher_margin_spread else {})} if args.teacher_episodes else {}
     if args.cells is not None and not args.cells.is_file():
         ap.error(f"--cells: {args.cells} is not a file")
     if args.rewards is not None and not args.rewards.is_dir():
@@ -297,6 +309,7 @@ def main(argv=None) -> int:
           + (f", a teacher of {args.teacher_episodes} planner drives (beam {args.teacher_beam}, reserve {args.teacher_reserve}"
              + (f", {args.teacher_share:g} of each batch" if args.teacher_share else "")
              + (f", margin {args.teacher_margin:g}" if args.teacher_margin else "")
+             + (f", margin {args.teacher_margin_spread:.3g} of the demos' reward spread" if args.teacher_margin_spread else "")
              + (f", {args.teacher_pretrain} pre-training steps" if args.teacher_pretrain else "") + ")"
              if args.teacher_episodes else "") + ") on the learned rewards, "
           f"held-out seeds {seeds[0]}–{seeds[-1]}\n")

@@ -205,6 +205,36 @@ def test_train_with_a_kept_teacher_and_its_margin(tmp_path):
         "rows": 12, "share": 0.0, "margin": 0.0, "pretrain": 7}
 
 
+def test_teacher_margin_from_the_demos_reward_spread(tmp_path, tiny_demos):
+    """teacher_margin_spread sets the margin to that fraction of the demos' per-step learned-reward spread (before any
+    crash value), or of the teacher's own uncrashed transitions without demos; the agent's margin is that, scaled."""
+    from stable_baselines3 import DQN
+
+    path = _reward().save(tmp_path / "r.npz")
+    cfg = dict(steps=30, env_config=TINY, eval_every=0, checkpoint_every=0, net_arch=(8,), teacher_episodes=2,
+               teacher_beam=2, teacher_reserve=1, cache_dir=str(tmp_path / "cache"), teacher_margin_spread=0.25,
+               hyperparameters={"learning_starts": 0}, reward_scale=2.0)
+    r = demo_transitions(tiny_demos, _reward(), TINY, gamma=0.8, horizon=6, terminal="plain")["rewards"]
+    assert r.max() - r.min() > 0.1  # a spread to take a fraction of
+    meta = read_agent(train_agent(path, tmp_path / "a", TrainConfig(**cfg, demos=tiny_demos, demo_prefill=False,
+                                                                    crash_risk=0.2), progress=False))
+    assert meta["kept_prefill"]["margin"] == pytest.approx(0.25 * (r.max() - r.min()))
+    assert meta["kept_prefill"]["margin_spread"] == 0.25
+    assert DQN.load(tmp_path / "a" / "model.zip", device="cpu").margin == pytest.approx(0.5 * (r.max() - r.min()))
+    teach = plan_transitions(_reward(), TINY, range(10_000, 10_002), gamma=0.8, horizon=6, terminal="infeasible", beam=2,
+                             reserve=1, cache_dir=str(tmp_path / "cache"))
+    t = teach["rewards"][~(teach["dones"] & ~teach["timeouts"])]
+    own = read_agent(train_agent(path, tmp_path / "b", TrainConfig(**cfg), progress=False))["kept_prefill"]
+    assert own["margin"] == pytest.approx(0.25 * (t.max() - t.min()))
+    assert own["margin"] != pytest.approx(meta["kept_prefill"]["margin"])  # the teacher's rewards are not the demos'
+    with pytest.raises(ValueError, match="teacher_margin or teacher_margin_spread"):
+        train_agent(path, tmp_path / "c", TrainConfig(**cfg | {"teacher_margin": 0.1}), progress=False)
+    with pytest.raises(ValueError, match="teacher_margin or teacher_margin_spread"):
+        train_agent(path, tmp_path / "d", TrainConfig(**cfg | {"teacher_margin_spread": -0.1}), progress=False)
+    with pytest.raises(ValueError, match="need algo='dqn' and teacher_episodes or demos"):
+        train_agent(path, tmp_path / "e", TrainConfig(**cfg | {"teacher_episodes": 0}), progress=False)
+
+
 def _expected_huber_minimiser(targets, probs):
     """argmin_Q E[huber(Q - target)] (delta 1), by a fine grid search."""
     import torch
@@ -363,3 +393,10 @@ def test_cli_train_teacher(tmp_path):
     assert read_agent(tmp_path / "e")["kept_prefill"] == {"rows": 6, "share": 0.0, "margin": 0.1, "pretrain": 5}
     res = CliRunner().invoke(app, args[:-8] + ["--out", str(tmp_path / "g"), "--teacher-pretrain", "5"])
     assert res.exit_code == 2 and "--teacher-pretrain" in res.output and not (tmp_path / "g").exists()
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "h"), "--teacher-margin-spread", "0.5"])
+    assert res.exit_code == 0, res.output
+    assert read_agent(tmp_path / "h")["kept_prefill"]["margin_spread"] == 0.5
+    res = CliRunner().invoke(app, args + ["--out", str(tmp_path / "i"), "--teacher-margin", "0.1", "--teacher-margin-spread", "0.5"])
+    assert res.exit_code == 2 and "--teacher-margin-spread" in res.output and not (tmp_path / "i").exists()
+    res = CliRunner().invoke(app, args[:-8] + ["--out", str(tmp_path / "j"), "--teacher-margin-spread", "0.5"])
+    assert res.exit_code == 2 and "--teacher-margin-spread" in res.output and not (tmp_path / "j").exists()

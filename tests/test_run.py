@@ -303,3 +303,12 @@ def test_run_keep_best_and_teacher_reach_the_agents(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "--rl-teacher-margin" in res.output and not (tmp_path / "r").exists()
     res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-teacher-pretrain", "100"])
     assert res.exit_code == 2 and "--rl-teacher-pretrain" in res.output and not (tmp_path / "r").exists()
+    spread = RunConfig.from_flat(rl_teacher_episodes=3, rl_teacher_margin_spread=0.1667, rl_crash_risk=None)
+    assert train_config(spread, 0, "DEMOS").teacher_margin_spread == 0.1667
+    assert train_config(spread, 0, "DEMOS").demos == "DEMOS"  # the demos' spread sets the margin
+    assert train_config(RunConfig.from_flat(rl_teacher_episodes=3, rl_crash_risk=None), 0, "DEMOS").demos is None
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-teacher-episodes", "2",
+                                   "--rl-teacher-margin", "0.2", "--rl-teacher-margin-spread", "0.2"])
+    assert res.exit_code == 2 and "--rl-teacher-margin-spread" in res.output and not (tmp_path / "r").exists()
+    res = CliRunner().invoke(app, ["run", "--quick", "--out", str(tmp_path / "r"), "--rl-teacher-margin-spread", "0.2"])
+    assert res.exit_code == 2 and "--rl-teacher-margin-spread" in res.output and not (tmp_path / "r").exists()

@@ -61,6 +61,7 @@ def run(
     rl_teacher_episodes: Optional[int] = typer.Option(None, min=0, help="DQN: prefill each agent's replay buffer with this many drives of the planner under its reward (see irl-gym train --teacher-episodes; a buffer_size in --rl-hyperparameters above the steps keeps them throughout). Default 0."),
     rl_teacher_share: Optional[float] = typer.Option(None, min=0.0, max=0.99, help="DQN with --rl-teacher-episodes or --rl-demos: the fraction of every batch drawn from the prefilled transitions, kept for the whole run (see irl-gym train --teacher-share). Default 0."),
     rl_teacher_margin: Optional[float] = typer.Option(None, min=0.0, help="DQN with --rl-teacher-episodes or --rl-demos: DQfD's large-margin loss on the prefilled transitions, in learned reward per step (see irl-gym train --teacher-margin). Default 0."),
+    rl_teacher_margin_spread: Optional[float] = typer.Option(None, min=0.0, help="DQN with --rl-teacher-episodes: the margin as this fraction of the spread of the style's demos' per-step learned rewards, in place of --rl-teacher-margin (see irl-gym train --teacher-margin-spread). Default 0."),
     rl_teacher_pretrain: Optional[int] = typer.Option(None, min=0, help="DQN with --rl-teacher-episodes or --rl-demos: gradient steps on the prefilled transitions alone before each agent drives (see irl-gym train --teacher-pretrain). Default 0."),
     rl_crash_risk: Optional[float] = typer.Option(None, help="The SB3 agents' crash value from their style's demos: a crash risk q in (0, 1) is never worth a gain (see irl-gym train --crash-risk). Default: 0.25 for the default sizes; the reward's crash_reward (q = 1/2) with --quick and --full."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Also evaluate the beam-search planner driving with each learned reward (IRL without RL; the slowest evaluation)."),
@@ -129,8 +130,10 @@ def run(
         if rl_teacher_episodes and rl_algo is not None and rl_algo.value != "dqn":
             raise typer.BadParameter("the teacher's plans prefill an off-policy replay buffer: use --rl-algo dqn", param_hint="--rl-teacher-episodes")
         kw["rl_teacher_episodes"] = rl_teacher_episodes
+    if rl_teacher_margin and rl_teacher_margin_spread:
+        raise typer.BadParameter("give --rl-teacher-margin or --rl-teacher-margin-spread, not both", param_hint="--rl-teacher-margin-spread")
     for name, value in (("rl_teacher_share", rl_teacher_share), ("rl_teacher_margin", rl_teacher_margin),
-                        ("rl_teacher_pretrain", rl_teacher_pretrain)):
+                        ("rl_teacher_margin_spread", rl_teacher_margin_spread), ("rl_teacher_pretrain", rl_teacher_pretrain)):
         if value:
             if (rl_algo is not None and rl_algo.value != "dqn") or not (rl_teacher_episodes or rl_demos):
                 raise typer.BadParameter("acts on a DQN's prefilled transitions: use it with --rl-teacher-episodes or --rl-demos",

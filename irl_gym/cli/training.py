@@ -57,6 +57,7 @@ def train(
     cache_dir: Optional[str] = typer.Option(None, help="With --teacher-episodes: read and write the planner's plans in this cache (e.g. runs/cache)."),
     teacher_share: float = typer.Option(0.0, min=0.0, max=0.99, help="highway DQN with --teacher-episodes or --demos: keep the prefilled transitions in the replay buffer for the whole run and draw this fraction of every batch from them (0.5: symmetric sampling). 0: the buffer as SB3 has it."),
     teacher_margin: float = typer.Option(0.0, min=0.0, help="highway DQN with --teacher-episodes or --demos: after each gradient step, one more on DQfD's large-margin loss over the prefilled transitions: their action must beat every other by this margin, in learned reward per step. 0: none."),
+    teacher_margin_spread: float = typer.Option(0.0, min=0.0, help="highway DQN with --teacher-episodes or --demos: the margin as this fraction of the spread of the per-step learned rewards of --demos (else of the teacher's drives), in place of --teacher-margin; 0.1667 (a sixth) is what the style experiments used. 0: --teacher-margin as given."),
     teacher_pretrain: int = typer.Option(0, min=0, help="highway DQN with --teacher-episodes or --demos: this many gradient steps on the prefilled transitions alone before the agent drives (DQfD's pre-training; pair with a low exploration_initial_eps in --hyperparameters). 0: none."),
 ):
     """Train an unmodified SB3 agent on a learned reward: in the env the reward was learned in (any Gymnasium env,
@@ -80,10 +81,12 @@ def train(
         raise typer.BadParameter("--overlap overlaps DQN's gradient steps with --n-envs ≥ 2 envs", param_hint="--overlap")
     if teacher_episodes and algo.value != "dqn":
         raise typer.BadParameter("the teacher's plans prefill an off-policy replay buffer: use --algo dqn", param_hint="--teacher-episodes")
-    if (teacher_share or teacher_margin or teacher_pretrain) and (algo.value != "dqn" or not (teacher_episodes or demos)):
+    if (teacher_share or teacher_margin or teacher_margin_spread or teacher_pretrain) and (algo.value != "dqn" or not (teacher_episodes or demos)):
         raise typer.BadParameter("acts on a DQN's prefilled transitions: use --algo dqn with --teacher-episodes or --demos",
                                  param_hint="--teacher-share" if teacher_share else "--teacher-margin" if teacher_margin
-                                 else "--teacher-pretrain")
+                                 else "--teacher-margin-spread" if teacher_margin_spread else "--teacher-pretrain")
+    if teacher_margin and teacher_margin_spread:
+        raise typer.BadParameter("give --teacher-margin or --teacher-margin-spread, not both", param_hint="--teacher-margin-spread")
     if keep_best and eval_every < 1:
         raise typer.BadParameter("--keep-best picks among the --eval-every evaluations: give --eval-every ≥ 1", param_hint="--keep-best")
     cfg = parse_json_option(env_config, "--env-config")
@@ -98,7 +101,8 @@ def train(
                                                      teacher_episodes=teacher_episodes, teacher_seed=teacher_seed,
                                                      teacher_beam=teacher_beam, teacher_reserve=teacher_reserve,
                                                      cache_dir=cache_dir, teacher_share=teacher_share,
-                                                     teacher_margin=teacher_margin, teacher_pretrain=teacher_pretrain),
+                                                     teacher_margin=teacher_margin, teacher_pretrain=teacher_pretrain,
+                                                     teacher_margin_spread=teacher_margin_spread),
                        progress=True)
     console.print(f"[green]trained[/] {algo.value} for {steps} steps: {path}")
 

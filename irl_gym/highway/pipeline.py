@@ -197,11 +197,11 @@ def learn_stage(style: str, algo: str, d, cfg: RunConfig, work: pathlib.Path, *,
 def train_config(cfg: RunConfig, rl_seed: int, d) -> Any:
     """The :class:`~irl_gym.highway.agents.TrainConfig` of the SB3 agent at ``rl_seed``: the run's ``train`` with
     the run's traffic, the seed, the evaluation interval and reward scale resolved, and the demos when they
-    prefill the buffer or set the crash value."""
+    prefill the buffer or set the crash value or the teacher's margin."""
     tc = cfg.train
     return dataclasses.replace(
         tc, env_config=cfg.env_config, seed=rl_seed, eval_every=tc.eval_every or max(tc.steps // 4, 1),
-        reward_scale=rl_reward_scale(cfg), demos=d if cfg.rl_demos or tc.crash_risk is not None else None,
+        reward_scale=rl_reward_scale(cfg), demos=d if cfg.rl_demos or tc.crash_risk is not None or tc.teacher_margin_spread else None,
         demo_prefill=cfg.rl_demos, cache_dir=tc.cache_dir or (str(default_cache_dir()) if tc.teacher_episodes else None))
 
 

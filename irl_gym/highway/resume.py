@@ -96,7 +96,7 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
     passes), the observation the policy sees, SB3 hyper-parameters (highway-env's reference with
     ``rl_hyperparameters`` on top), the reward scale (the Huber factor recomputed for ``"huber"``, unless demos
     are in the buffer or set the crash value: their rewards enter the bound, so only its presence is checked),
-    the demos, the crash risk and the rule that set the crash value from it, keep-best, the teacher's episodes, share and margin, and
+    the demos, the crash risk and the rule that set the crash value from it, keep-best, the teacher's episodes, share and margin (or its fraction of the spread), and
     that the agent's copy of the reward is the run's ``reward_file`` byte for byte.
     """
 
@@ -108,11 +108,13 @@ def check_agent_reuse(adir: pathlib.Path, cfg: RunConfig, reward, reward_file: p
                 "hyperparameters": hyper, "demos": cfg.rl_demos, "crash_risk": tc.crash_risk, "overlap": tc.overlap,
                 "keep_best": tc.keep_best, "teacher_episodes": tc.teacher_episodes,
                 "teacher_share": tc.teacher_share, "teacher_margin": tc.teacher_margin,
-                "teacher_pretrain": tc.teacher_pretrain}
+                "teacher_margin_spread": tc.teacher_margin_spread, "teacher_pretrain": tc.teacher_pretrain}
     recorded = dict(rec, demos=rec.get("demo_transitions", 0) > 0, env_config=_traffic(rec.get("env_config")), overlap=rec.get("overlap", False),
                     keep_best="best_eval" in rec, teacher_episodes=(rec.get("teacher") or {}).get("episodes", 0),
                     teacher_share=(rec.get("kept_prefill") or {}).get("share", 0.0),
-                    teacher_margin=(rec.get("kept_prefill") or {}).get("margin", 0.0),
+                    teacher_margin=0.0 if (rec.get("kept_prefill") or {}).get("margin_spread")
+                    else (rec.get("kept_prefill") or {}).get("margin", 0.0),
+                    teacher_margin_spread=(rec.get("kept_prefill") or {}).get("margin_spread", 0.0),
                     teacher_pretrain=(rec.get("kept_prefill") or {}).get("pretrain", 0),
                     observation=canonical_observation(agent_observation(rec)))
     if tc.crash_risk is not None:  # how the crash risk set the crash value

@@ -139,6 +139,7 @@ FLAT: dict[str, tuple[str, str]] = {
     "rl_overlap": ("train", "overlap"), "rl_keep_best": ("train", "keep_best"),
     "rl_teacher_episodes": ("train", "teacher_episodes"), "rl_teacher_share": ("train", "teacher_share"),
     "rl_teacher_margin": ("train", "teacher_margin"), "rl_teacher_pretrain": ("train", "teacher_pretrain"),
+    "rl_teacher_margin_spread": ("train", "teacher_margin_spread"),
 }
 """Flat option names (as the command line and earlier configs spell them) -> (``"learn"``/``"train"``, field)."""
 

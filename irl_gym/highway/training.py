@@ -150,6 +150,13 @@ class TrainConfig:
         teacher_margin: DQN with prefilled transitions: after each gradient step, one more on DQfD's large-margin loss
             over a batch of them (:class:`irl_gym.replay.MarginDQN`): the prefilled action must beat every other by
             this margin, in learned reward per step (scaled as the agent's rewards are). 0 (default): none.
+        teacher_margin_spread: the margin as this fraction of the spread (highest minus lowest) of the per-step
+            learned rewards of ``demos`` (replayed as for ``crash_risk``, before any crash value), or, without demos,
+            of the teacher's own transitions that did not crash; in place of ``teacher_margin`` (give one of the two).
+            A margin fixed in reward units is too large for one reward and too small for another: the measured
+            highway rewards' demo spreads run from 0.23 to 3.74 per step, and a sixth of it (``1/6``) is the rule the
+            style experiments met the bar with (``docs/experiments/style-size.md``). ``agent.json``'s
+            ``kept_prefill`` records the fraction and the margin it gave. 0 (default): ``teacher_margin`` as given.
         teacher_pretrain: DQN with prefilled transitions: this many gradient steps on them alone (TD, and the margin
             loss with ``teacher_margin``) before the agent takes its first step (DQfD's pre-training,
             :meth:`irl_gym.replay.MarginDQN.pretrain`), so it starts out driving like its teacher; pair it with a low
@@ -189,6 +196,7 @@ class TrainConfig:
     teacher_share: float = 0.0
     teacher_margin: float = 0.0
     teacher_pretrain: int = 0
+    teacher_margin_spread: float = 0.0
 
 
 def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: TrainConfig | None = None,
@@ -214,11 +222,14 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
                          f"{cfg.teacher_episodes}, {cfg.teacher_beam}, {cfg.teacher_reserve}, {cfg.teacher_workers}")
     if not (0 <= cfg.teacher_share < 1) or cfg.teacher_margin < 0:
         raise ValueError(f"teacher_share must be in [0, 1) and teacher_margin ≥ 0, got {cfg.teacher_share}, {cfg.teacher_margin}")
+    if cfg.teacher_margin_spread < 0 or (cfg.teacher_margin_spread and cfg.teacher_margin):
+        raise ValueError(f"give teacher_margin or teacher_margin_spread (a fraction ≥ 0 of the demos' reward spread), not both; "
+                         f"got {cfg.teacher_margin}, {cfg.teacher_margin_spread}")
     if not isinstance(cfg.teacher_pretrain, int) or cfg.teacher_pretrain < 0:
         raise ValueError(f"teacher_pretrain must be an int ≥ 0 (gradient steps), got {cfg.teacher_pretrain!r}")
-    keep = bool(cfg.teacher_share or cfg.teacher_margin or cfg.teacher_pretrain)
+    keep = bool(cfg.teacher_share or cfg.teacher_margin or cfg.teacher_margin_spread or cfg.teacher_pretrain)
     if keep and (cfg.algo != "dqn" or not (cfg.teacher_episodes or (cfg.demos is not None and cfg.demo_prefill))):
-        raise ValueError("teacher_share / teacher_margin / teacher_pretrain act on a DQN's prefilled transitions: they need "
+        raise ValueError("teacher_share / teacher_margin(_spread) / teacher_pretrain act on a DQN's prefilled transitions: they need "
                          "algo='dqn' and teacher_episodes or demos (with demo_prefill)")
     if keep and ({"replay_buffer_class", "replay_buffer_kwargs", "optimize_memory_usage"} & set(cfg.hyperparameters or {})
                  or (cfg.hyperparameters or {}).get("n_steps", 1) != 1):
@@ -230,7 +241,7 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
     out.mkdir(parents=True, exist_ok=True)
     hyper = sb3_hyperparameters(cfg.algo, cfg.hyperparameters)
     H = horizon_of(cfg.env_config)
-    trans, crash_info = None, {}
+    trans, crash_info, steps_r = None, {}, None
     if cfg.crash_risk is not None and cfg.demos is None:
         raise ValueError("crash_risk needs demos (their per-step rewards set the crash's value)")
     if cfg.demos is not None:
@@ -238,10 +249,11 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
             raise ValueError("demos prefill an off-policy replay buffer: only algo='dqn' takes them")
 
         d = demos_mod.load(cfg.demos) if isinstance(cfg.demos, (str, os.PathLike)) else cfg.demos
-        if cfg.crash_risk is not None:
-            if terminal != "infeasible":
-                raise ValueError(f"crash_risk sets the crash value of terminal='infeasible', got terminal={terminal!r}")
+        if cfg.crash_risk is not None and terminal != "infeasible":
+            raise ValueError(f"crash_risk sets the crash value of terminal='infeasible', got terminal={terminal!r}")
+        if cfg.crash_risk is not None or cfg.teacher_margin_spread:
             steps_r = demo_transitions(d, reward, cfg.env_config, gamma=hyper["gamma"], horizon=H, terminal="plain")["rewards"]
+        if cfg.crash_risk is not None:
             crash_info = {"crash_risk": float(cfg.crash_risk), "crash_reward_learned": float(reward.crash_reward),
                           "crash_risk_learned": crash_risk_of(reward.crash_reward, steps_r), "crash_rule": CRASH_RULE}
             reward.crash_reward = crash_reward_for_risk(steps_r, cfg.crash_risk)
@@ -260,6 +272,13 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
                                  gamma=hyper["gamma"], horizon=H, terminal=terminal, beam=cfg.teacher_beam,
                                  reserve=cfg.teacher_reserve, workers=cfg.teacher_workers, cache_dir=cfg.cache_dir,
                                  progress=progress)
+    margin = float(cfg.teacher_margin)
+    if cfg.teacher_margin_spread:
+        spread_of = steps_r if steps_r is not None else (
+            None if teach is None else teach["rewards"][~(teach["dones"] & ~teach["timeouts"])])
+        if spread_of is None or len(spread_of) == 0:
+            raise ValueError("teacher_margin_spread needs demos or teacher drives that did not crash: their rewards set the margin")
+        margin = float(cfg.teacher_margin_spread) * float(np.max(spread_of) - np.min(spread_of))
     scale = resolve_reward_scale(cfg.reward_scale, cfg.algo, reward, terminal, hyper["gamma"],
                                  None if trans is None else trans["rewards"])
     if trans is not None and scale != 1.0:
@@ -293,9 +312,10 @@ def train_agent(reward_file: str | os.PathLike, out: str | os.PathLike, config: 
         n_teach = prefill_replay_buffer(model, teach)
     kept = None
     if keep:
-        kept = {"rows": model.replay_buffer.keep() * cfg.n_envs, "share": float(cfg.teacher_share),
-                "margin": float(cfg.teacher_margin)}
-        model.margin = float(cfg.teacher_margin) * scale
+        kept = {"rows": model.replay_buffer.keep() * cfg.n_envs, "share": float(cfg.teacher_share), "margin": margin}
+        if cfg.teacher_margin_spread:
+            kept["margin_spread"] = float(cfg.teacher_margin_spread)
+        model.margin = margin * scale
         if cfg.teacher_pretrain:
             kept["pretrain"] = model.pretrain(cfg.teacher_pretrain)
     if cfg.keep_best and not cfg.eval_every:

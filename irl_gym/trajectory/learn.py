@@ -128,8 +128,9 @@ class LearnConfig:
             the demos (by more than ``-calibrate_margin`` per step on average), the learned weights are moved the
             least, in standardised units, that makes the demos' mean feature sums score at least as well as each
             calibration round's plans (``calibrate_constraints="calibration"``, default; ``"all"``: each
-            constraint-generation round's plans too), by ``calibrate_margin`` learned reward per step. MaxEnt matches the demos' feature expectations under its own soft distribution over the
-            candidates, the planner takes the argmax; calibration makes the argmax's features answer to the demos'
+            constraint-generation round's plans too), by ``calibrate_margin`` learned reward per step. MaxEnt
+            matches the demos' feature expectations under its own soft distribution over the candidates, the planner
+            takes the argmax; calibration makes the argmax's features answer to the demos'
             (apprenticeship learning's projection, Abbeel & Ng 2004). The reward is the last projection; rounds stop
             early once the plans no longer score above the demos. 0 (default): none. Linear rewards, a domain
             with a planner (highway) only.
